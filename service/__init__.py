@@ -1,0 +1,1 @@
+"""service: FastAPI app, auth, SQL store, job queue, scheduler, fits endpoint and the CLI."""

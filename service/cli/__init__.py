@@ -1,0 +1,50 @@
+"""The `hjepa` command line. Subcommands are imported lazily so `hjepa --help` stays fast
+(torch, ray and mlflow take seconds to import).
+
+Each subcommand module exposes `add_arguments(parser)` and `run(args) -> int | None`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("service.cli.demo", "run the embedded demo end to end"),
+    "collect": ("service.cli.collect", "collect a trajectory dataset locally"),
+    "models": ("service.cli.models", "list model presets and their parameter counts"),
+    "train": ("service.cli.train", "train an H-JEPA locally on a stored dataset"),
+    "evaluate": ("service.cli.evaluate", "evaluate a checkpoint or a baseline in closed loop"),
+    "fit": ("service.cli.fit", "fit the scaling law (Eq. 15) to a CSV or a sweep"),
+    "bench": ("service.cli.bench", "run a benchmark and print JSON"),
+}
+
+
+def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hjepa", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == selected:  # only the chosen command's module is imported
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    selected = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(selected if selected in COMMANDS else None)
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    code = args._run(args)
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,38 @@
+"""DESIGN.md's one-direction rule: hjepa_core imports no web/DB/Ray code, workers never service."""
+
+import ast
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+FORBIDDEN = {
+    "hjepa_core": {"service", "workers", "fastapi", "sqlalchemy", "ray", "mlflow", "uvicorn", "alembic", "starlette"},
+    "workers": {"service", "fastapi", "uvicorn", "starlette"},
+}
+
+
+def imported_roots(path: pathlib.Path) -> set[str]:
+    roots = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            roots |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            roots.add(node.module.split(".")[0])
+    return roots
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_package_imports_respect_layering(package):
+    offenders = {
+        str(f.relative_to(ROOT)): sorted(imported_roots(f) & FORBIDDEN[package])
+        for f in (ROOT / package).rglob("*.py")
+    }
+    offenders = {k: v for k, v in offenders.items() if v}
+    assert offenders == {}, f"{package} breaks the layering of DESIGN.md: {offenders}"
+
+
+def test_layering_check_detects_a_violation(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("import ray\nfrom service.api import app\n")
+    assert imported_roots(bad) >= {"ray", "service"}

@@ -1,0 +1,1 @@
+"""workers: Ray task wrappers around hjepa_core stage functions, artifact store, MLflow logging."""
