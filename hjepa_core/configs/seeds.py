@@ -1,0 +1,31 @@
+"""Seed spaces. Training data and evaluation never share an episode seed.
+
+Collection trajectory i of a dataset with data seed s resets its env with
+`trajectory_seed(s, i)`, which lies in [0, 2**31). Evaluation episodes use
+`evaluation_seed(run_seed, episode)`, which lies in [2**31, 2**32). The two ranges are
+disjoint by construction, so no evaluation episode replays a training trajectory.
+"""
+
+from __future__ import annotations
+
+MAX_TRAJECTORIES = 1_000_000  # per dataset; keeps trajectory seeds of different data seeds apart
+MAX_DATA_SEED = 2**31 // MAX_TRAJECTORIES - 1
+EVALUATION_SEED_BASE = 2**31
+MAX_EPISODES = 100_000  # per evaluation
+MAX_RUN_SEED = (2**31) // MAX_EPISODES - 1
+
+
+def trajectory_seed(data_seed: int, index: int) -> int:
+    if not 0 <= data_seed <= MAX_DATA_SEED:
+        raise ValueError(f"data seed must be in [0, {MAX_DATA_SEED}], got {data_seed}")
+    if not 0 <= index < MAX_TRAJECTORIES:
+        raise ValueError(f"trajectory index must be in [0, {MAX_TRAJECTORIES}), got {index}")
+    return data_seed * MAX_TRAJECTORIES + index
+
+
+def evaluation_seed(run_seed: int, episode: int) -> int:
+    if not 0 <= run_seed <= MAX_RUN_SEED:
+        raise ValueError(f"run seed must be in [0, {MAX_RUN_SEED}], got {run_seed}")
+    if not 0 <= episode < MAX_EPISODES:
+        raise ValueError(f"episode index must be in [0, {MAX_EPISODES}), got {episode}")
+    return EVALUATION_SEED_BASE + run_seed * MAX_EPISODES + episode
