@@ -1,0 +1,53 @@
+"""MuJoCo tabletop tasks, Reach and Push (paper §VII-A), with the Gymnasium API.
+
+Importing this package registers `hjepa/Reach-v0` and `hjepa/Push-v0`; keyword arguments of
+`gymnasium.make` are EnvConfig fields (`gymnasium.make("hjepa/Push-v0", obs_mode="state")`).
+Set `MUJOCO_GL=egl` before rendering headless. Layouts and action semantics: tabletop.py.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from hjepa_core.configs.env import EnvConfig
+from hjepa_core.envs.push import PushEnv
+from hjepa_core.envs.reach import ReachEnv
+from hjepa_core.envs.tabletop import (
+    ACTION_DIM,
+    PROPRIO_DIM,
+    PROPRIO_LAYOUT,
+    STATE_DIM,
+    STATE_LAYOUT,
+    TabletopEnv,
+)
+
+ENV_CLASSES: dict[str, type[TabletopEnv]] = {"reach": ReachEnv, "push": PushEnv}
+GYM_IDS = {"reach": "hjepa/Reach-v0", "push": "hjepa/Push-v0"}
+
+
+def make_env(cfg: EnvConfig, render_mode: str | None = None) -> TabletopEnv:
+    """The env for `cfg.task` (unwrapped: no Gymnasium checker or order wrappers)."""
+    return ENV_CLASSES[cfg.task](cfg, render_mode=render_mode)
+
+
+def _make_registered(task: str, render_mode: str | None = None, **fields) -> TabletopEnv:
+    return make_env(EnvConfig(task=task, **fields), render_mode=render_mode)
+
+
+for _task, _id in GYM_IDS.items():
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point=_make_registered, kwargs={"task": _task})
+
+__all__ = [
+    "ACTION_DIM",
+    "ENV_CLASSES",
+    "GYM_IDS",
+    "PROPRIO_DIM",
+    "PROPRIO_LAYOUT",
+    "STATE_DIM",
+    "STATE_LAYOUT",
+    "PushEnv",
+    "ReachEnv",
+    "TabletopEnv",
+    "make_env",
+]

@@ -1,0 +1,74 @@
+"""`hjepa collect`: run a trajectory collection locally and print its manifest summary.
+
+    hjepa collect --task push --trajectories 20 --out DIR
+    hjepa collect --config spec.yaml            # a CollectSpec as YAML (or JSON)
+
+Without `--out` the dataset goes to `$HJEPA_DATA_DIR/data/TASK-HASH` (default `./.hjepa/data`).
+Running it again with the same spec reuses the dataset; an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import yaml
+from pydantic import ValidationError
+
+from hjepa_core.configs.data import CollectSpec, DataConfig
+from hjepa_core.data import collect, dataset_dir, default_data_root, summary
+
+# flag -> DataConfig field; flags left out take DataConfig's defaults
+SPEC_FLAGS = {
+    "trajectories": int,
+    "episode_steps": int,
+    "image_size": int,
+    "obs_mode": str,
+    "data_seed": int,
+    "shard_size": int,
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, help="a CollectSpec YAML/JSON file (instead of the spec flags)")
+    parser.add_argument("--task", choices=["reach", "push"], help="the task to collect (with spec flags)")
+    for name, kind in SPEC_FLAGS.items():
+        parser.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=None,
+                            help=f"DataConfig.{name} (default {DataConfig.model_fields[name].default})")
+    parser.add_argument("--out", type=Path, help="dataset directory (default: DATA_ROOT/TASK-HASH)")
+    parser.add_argument("--shards", type=lambda s: [int(i) for i in s.split(",")],
+                        help="only these shard indices, comma separated (e.g. 0,1)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def spec_from_args(args: argparse.Namespace) -> CollectSpec:
+    """The CollectSpec the flags or the config file describe (ValueError / ValidationError if bad)."""
+    given = {name: getattr(args, name) for name in SPEC_FLAGS if getattr(args, name) is not None}
+    if args.config is not None:
+        if given or args.task:
+            raise ValueError("give either --config or --task with spec flags, not both")
+        return CollectSpec.model_validate(yaml.safe_load(args.config.read_text()))
+    if not args.task:
+        raise ValueError("--task (reach or push) or --config is required")
+    return DataConfig(**given).collect_spec(args.task)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        spec = spec_from_args(args)
+    except (ValueError, ValidationError, OSError, yaml.YAMLError) as err:
+        print(f"hjepa collect: invalid collection spec: {err}", file=sys.stderr)
+        return 2
+    out = args.out or dataset_dir(default_data_root(), spec)
+    try:
+        manifest = collect(spec, out, shards=args.shards, progress=not args.quiet)
+    except ValueError as err:  # a shard index out of range, or `out` holds another dataset
+        print(f"hjepa collect: {err}", file=sys.stderr)
+        return 2
+    if manifest is None:
+        print(f"collected shards {args.shards} of {spec.shard_count} into {out}; "
+              "run again without --shards to finish the dataset")
+        return 0
+    print(summary(manifest, out))
+    return 0
