@@ -1,0 +1,62 @@
+"""Scaling-law fit config (Eq. 15, §VI). The paper gives no fitting recipe; these defaults are ours.
+
+The fit is variable projection: for fixed exponents the coefficients (epsilon, a_i) are linear and
+solved exactly by non-negative least squares; the exponents are searched on a log-spaced grid and
+refined by Levenberg-Marquardt from several starts. Uncertainty comes from resampling runs.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field, field_validator
+
+from hjepa_core.configs.base import StrictModel
+
+
+class ScalingFitConfig(StrictModel):
+    """How `hjepa_core.scaling.fit_scaling_law` fits y = epsilon + sum_i a_i x_i^-alpha_i."""
+
+    n_bootstrap: int = Field(
+        1000, ge=0, description="resamples of the runs (rows, with replacement); 0 skips the intervals"
+    )
+    confidence: float = Field(0.95, gt=0, lt=1, description="level of the percentile intervals")
+    seed: int = Field(0, ge=0, description="seeds the bootstrap resamples and the random starts")
+    alpha_bounds: tuple[float, float] = Field(
+        (0.01, 4.0), description="every exponent is searched in [lo, hi]; lo > 0 keeps alpha_i > 0"
+    )
+    grid_points: int = Field(
+        10, ge=2, description="log-spaced exponent values per factor in the full-data global search"
+    )
+    max_grid_size: int = Field(4096, ge=1, description="cap on grid combinations (points shrink with factors)")
+    resample_grid_points: int = Field(
+        5,
+        ge=0,
+        description="exponent values per factor in the global search repeated on every resample "
+        "(besides the warm start from the full-data optimum); 0 or 1: warm start only",
+    )
+    max_resample_grid_size: int = Field(
+        256, ge=1, description="cap on grid combinations per resample (points shrink with factors)"
+    )
+    n_starts: int = Field(
+        8, ge=1, description="full-data local refinements: the best grid point plus seeded random starts"
+    )
+    max_iter: int = Field(60, ge=1, description="Levenberg-Marquardt iterations per start")
+    tolerance: float = Field(1e-10, gt=0, description="converged when the relative objective decrease is below")
+    weighting: bool = Field(
+        True, description="weight rows by their information (episodes / Bernoulli variance) when given"
+    )
+    rate_floor: float = Field(
+        0.01,
+        gt=0,
+        lt=0.5,
+        description="for weights, a rate closer than this (or 1/(2n)) to 0 or 1 is moved to it",
+    )
+    min_residual_dof: int = Field(1, ge=1, description="runs beyond the parameter count the fit requires")
+    leave_one_out: bool = Field(True, description="refit without each run to measure prediction error")
+
+    @field_validator("alpha_bounds")
+    @classmethod
+    def _positive_increasing(cls, bounds: tuple[float, float]) -> tuple[float, float]:
+        lo, hi = bounds
+        if not 0 < lo < hi:
+            raise ValueError(f"alpha_bounds must satisfy 0 < lo < hi, got {bounds}")
+        return bounds

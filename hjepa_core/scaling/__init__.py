@@ -1,0 +1,40 @@
+"""Scaling-law fit (paper Eq. 15, §VI): y = epsilon + sum_i a_i x_i^-alpha_i over any named factors.
+
+    from hjepa_core.scaling import fit_scaling_law, plot_fit
+    fit = fit_scaling_law(table, target="success", factors=("P", "D", "L"), episodes="episodes")
+    fit.params["alpha_P"].value, fit.params["alpha_P"].lo, fit.params["alpha_P"].hi
+    fit.predict({"P": [1e8], "D": [2e5], "L": [2]}).to_dict()
+    png = plot_fit(fit)
+    fit.to_dict()  # JSON-ready: params, effects, r2, residuals, loo_rmse, warnings, convergence
+
+Modules: law (the equation), inputs (validation, information weights), nnls (batched exact NNLS),
+fit (variable projection), bootstrap (resampled runs), diagnostics, identifiability, result, plot.
+"""
+
+from hjepa_core.configs.scaling import ScalingFitConfig
+from hjepa_core.scaling.analysis import fit_data, fit_scaling_law
+from hjepa_core.scaling.identifiability import param_names
+from hjepa_core.scaling.inputs import FitData, FitInputError, information_weights, prepare_data
+from hjepa_core.scaling.law import EQ15_FACTORS, EQ15_TRANSFORM, TARGET_TRANSFORMS, power_law_sum, transform_target
+from hjepa_core.scaling.plot import plot_fit
+from hjepa_core.scaling.result import Estimate, Prediction, ScalingFit
+
+__all__ = [
+    "EQ15_FACTORS",
+    "EQ15_TRANSFORM",
+    "TARGET_TRANSFORMS",
+    "Estimate",
+    "FitData",
+    "FitInputError",
+    "Prediction",
+    "ScalingFit",
+    "ScalingFitConfig",
+    "fit_data",
+    "fit_scaling_law",
+    "information_weights",
+    "param_names",
+    "plot_fit",
+    "power_law_sum",
+    "prepare_data",
+    "transform_target",
+]
