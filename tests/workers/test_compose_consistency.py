@@ -1,0 +1,105 @@
+"""compose.yaml (the team deployment) and scripts/topology.sh (the same topology, natively, for the
+integration tests) must describe the same services, commands, environment and ports."""
+
+import copy
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "scripts" / "topology.sh"
+# The script's ports are overridable through TOPOLOGY_*_PORT; compare against its defaults.
+CLEAN_ENV = {"PATH": "/usr/bin:/bin", "HOME": "/tmp"}
+INTERNAL = ("postgres", "ray-head", "ray-worker")  # reached only inside the deployment's network
+
+
+def script(*args: str) -> list[list[str]]:
+    out = subprocess.run(["bash", str(SCRIPT), *args], capture_output=True, text=True, check=True, env=CLEAN_ENV)
+    return [line.split("\t") for line in out.stdout.splitlines()]
+
+
+@pytest.fixture(scope="module")
+def topology():
+    return {
+        "commands": {name: cmd for name, *cmd in script("commands", "compose")},
+        "environment": {name: dict(a.split("=", 1) for a in env) for name, *env in script("environment", "compose")},
+        "ports": dict(row[0].split("=") for row in script("ports")),
+    }
+
+
+@pytest.fixture(scope="module")
+def compose():
+    return yaml.safe_load((ROOT / "compose.yaml").read_text())
+
+
+def mismatches(compose: dict, topology: dict) -> list[str]:
+    """Every way compose.yaml departs from the script; empty when they agree."""
+    found = []
+    services = compose["services"]
+    if list(services) != list(topology["commands"]):
+        found.append(f"services: compose {list(services)} vs script {list(topology['commands'])}")
+    for name, command in topology["commands"].items():
+        if name in services and services[name].get("command", []) != command:
+            found.append(f"{name}.command: compose {services[name].get('command')} vs script {command}")
+    for name, expected in topology["environment"].items():
+        declared = {k: str(v) for k, v in (services.get(name, {}).get("environment") or {}).items()}
+        if {k: declared.get(k) for k in expected} != expected:
+            found.append(f"{name}.environment: compose {declared} lacks script's {expected}")
+    ports = topology["ports"]
+    published = {name: [str(p).split(":")[-1] for p in s.get("ports", [])] for name, s in services.items()}
+    for name in ("api", "mlflow"):
+        if published.get(name) != [ports[name]]:
+            found.append(f"{name}.ports: compose publishes {published.get(name)}, script uses {ports[name]}")
+    for name in INTERNAL:
+        if published.get(name):
+            found.append(f"{name}.ports: internal service published {published[name]}")
+    return found
+
+
+def test_compose_matches_the_script(compose, topology):
+    assert mismatches(compose, topology) == []
+    assert set(compose["services"]) == {"postgres", "mlflow", "ray-head", "ray-worker", "api"}
+
+
+def test_ports_appear_in_the_commands(topology):
+    ports, commands = topology["ports"], {n: " ".join(c) for n, c in topology["commands"].items()}
+    assert f"--port={ports['ray-head']}" in commands["ray-head"]
+    assert f"--ray-client-server-port={ports['ray-client']}" in commands["ray-head"]
+    assert f"--address=ray-head:{ports['ray-head']}" in commands["ray-worker"]
+    assert f"@postgres:{ports['postgres']}/" in commands["mlflow"]
+    assert f"--port {ports['mlflow']}" in commands["mlflow"] and f"--port {ports['api']}" in commands["api"]
+
+
+@pytest.mark.parametrize(
+    "drift",
+    [
+        lambda c: c["services"]["mlflow"]["command"].__setitem__(-1, "4"),  # --workers 4
+        lambda c: c["services"]["api"].__setitem__("ports", ["8001:8001"]),
+        lambda c: c["services"]["mlflow"]["environment"].pop("MLFLOW_SERVER_ENABLE_JOB_EXECUTION"),
+        lambda c: c["services"].pop("ray-worker"),
+        lambda c: c["services"]["ray-head"].__setitem__("ports", ["6379:6379"]),
+    ],
+)
+def test_the_check_notices_a_drift(compose, topology, drift):
+    drifted = copy.deepcopy(compose)
+    drift(drifted)
+    assert mismatches(drifted, topology)
+
+
+def test_native_profile_differs_only_in_hosts_paths_and_names():
+    native = {name: cmd for name, *cmd in script("commands", "native")}
+    assert native["mlflow"][:2] == ["mlflow", "server"] and "127.0.0.1" in native["mlflow"]
+    assert "--address=127.0.0.1:6380" in native["ray-worker"]
+    assert native["api"][-1].startswith("alembic upgrade head && exec hjepa serve")
+    env = {name: dict(a.split("=", 1) for a in e) for name, *e in script("environment", "native")}
+    assert env["mlflow"] == {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    assert env["api"]["HJEPA_DATABASE_URL"] == "postgresql+psycopg://postgres@127.0.0.1:5432/hjepa_topology"
+
+
+def test_scaled_workers_need_no_fixed_names_or_ports(compose):
+    worker = compose["services"]["ray-worker"]
+    assert "container_name" not in worker and "ports" not in worker  # `--scale ray-worker=N` works
+    for name in ("ray-head", "ray-worker", "api"):  # every node reaches the artifact store
+        assert "artifacts:/data/artifacts" in compose["services"][name]["volumes"]

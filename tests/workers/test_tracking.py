@@ -1,0 +1,205 @@
+"""MLflow tracking against the embedded local store and a real `mlflow server` process."""
+
+import json
+from pathlib import Path
+
+import pytest
+from mlflow import MlflowClient
+
+from hjepa_core.configs.base import StrictModel
+from workers.tracking import (
+    CONFIG_ARTIFACT,
+    RUN_KEY_TAG,
+    MlflowMetricLogger,
+    ParamConflictError,
+    client_for,
+    code_version,
+    ensure_run,
+    experiment_for_sweep,
+    experiment_name,
+    finish_run,
+    flatten_params,
+    log_params_once,
+    start_tracked_run,
+)
+
+
+class Optim(StrictModel):
+    lr: float = 2e-4
+    betas: list[float] = [0.9, 0.999]
+
+
+class Spec(StrictModel):
+    task: str = "push"
+    levels: int = 2
+    optim: Optim = Optim()
+    flags: dict[str, bool] = {}
+
+
+TAGS = {"owner": "alice", "spec_hash": "abc123", "seed": 3}
+
+
+@pytest.fixture(scope="module")
+def local_store(tmp_path_factory):
+    """The embedded default: a SQLite MLflow store (its tables take seconds to create, so once)."""
+    return f"sqlite:///{tmp_path_factory.mktemp('mlflow-local') / 'mlflow.db'}"
+
+
+@pytest.fixture(params=["local", "server"])
+def tracking_uri(request):
+    if request.param == "local":
+        return request.getfixturevalue("local_store")
+    return request.getfixturevalue("mlflow_server").uri
+
+
+def new_run(uri, name):
+    return start_tracked_run(uri, sweep_id=name, run_key=f"run-{name}", spec=Spec(), tags=TAGS, run_name=name)
+
+
+def history(uri, run_id, key):
+    return sorted((m.step, m.value) for m in client_for(uri).get_metric_history(run_id, key))
+
+
+def test_flatten_params_uses_dotted_paths_for_every_field():
+    assert flatten_params(Spec()) == {
+        "task": "push",
+        "levels": "2",
+        "optim.lr": "0.0002",
+        "optim.betas": "[0.9,0.999]",
+        "flags": "{}",
+    }
+
+
+def test_run_has_tags_params_config_and_is_not_duplicated(tracking_uri):
+    run_id = new_run(tracking_uri, "s1")
+    client = client_for(tracking_uri)
+    run = client.get_run(run_id)
+    assert run.data.tags["sweep"] == "s1" and run.data.tags["owner"] == "alice"
+    assert run.data.tags["spec_hash"] == "abc123" and run.data.tags["seed"] == "3"
+    assert run.data.tags["code_version"] == code_version() and run.data.tags[RUN_KEY_TAG] == "run-s1"
+    assert run.data.params == flatten_params(Spec())
+    experiment = client.get_experiment(run.info.experiment_id)
+    assert experiment.name == experiment_name("s1")
+    local = client.download_artifacts(run_id, CONFIG_ARTIFACT)
+    assert json.loads(open(local).read()) == Spec().model_dump(mode="json")
+    # a restarted scheduler asking again gets the same run, not a second one
+    assert new_run(tracking_uri, "s1") == run_id
+    assert len(client.search_runs([run.info.experiment_id])) == 1
+    finish_run(tracking_uri, run_id, succeeded=True)
+    assert client.get_run(run_id).info.status == "FINISHED"
+
+
+def test_params_logged_once_and_conflicts_refused(tracking_uri):
+    run_id = new_run(tracking_uri, "s2")
+    client = client_for(tracking_uri)
+    assert log_params_once(client, run_id, {"levels": 2, "extra.k": 8}) == 1  # equal value: no-op
+    with pytest.raises(ParamConflictError, match=r"levels: logged '2', new '3'"):
+        log_params_once(client, run_id, {"levels": 3, "other": 1})
+    params = client.get_run(run_id).data.params
+    assert params["levels"] == "2" and params["extra.k"] == "8" and "other" not in params  # nothing half-logged
+
+
+def test_local_store_keeps_artifacts_beside_its_database(local_store):
+    run_id = new_run(local_store, "s9")
+    database = Path(local_store.removeprefix("sqlite:///"))
+    artifact_uri = client_for(local_store).get_run(run_id).info.artifact_uri
+    assert artifact_uri.startswith((database.parent / "mlflow-artifacts" / "sweep-s9").as_uri())
+
+
+def test_ensure_run_requires_the_documented_tags(tracking_uri):
+    client = client_for(tracking_uri)
+    experiment_id = experiment_for_sweep(client, "s3")
+    assert experiment_for_sweep(client, "s3") == experiment_id
+    with pytest.raises(ValueError, match="code_version"):
+        ensure_run(client, experiment_id, "k", {"sweep": "s3", "owner": "a", "spec_hash": "h", "seed": 0})
+
+
+def test_metrics_by_step_fan_out_and_resume_without_duplicates(tracking_uri):
+    run_a, run_b = new_run(tracking_uri, "s4a"), new_run(tracking_uri, "s4b")
+    logger = MlflowMetricLogger(tracking_uri, [run_a, run_b], flush_interval_s=60)
+    for step in range(10):
+        logger.log_metrics({"loss": 1.0 / (step + 1), "rankme": step}, step)
+    assert logger.close(timeout=60)
+    expected = [(s, 1.0 / (s + 1)) for s in range(10)]
+    assert history(tracking_uri, run_a, "loss") == expected == history(tracking_uri, run_b, "loss")
+    assert logger.last == {"loss": 0.1, "rankme": 9.0}
+
+    # a retried job resumes from a checkpoint at step 6 and logs steps 6..14 into the same run
+    resumed = MlflowMetricLogger(tracking_uri, run_a, flush_interval_s=60)
+    for step in range(6, 15):
+        resumed.log_metrics({"loss": 1.0 / (step + 1)}, step)
+    assert resumed.close(timeout=60)
+    assert history(tracking_uri, run_a, "loss") == [(s, 1.0 / (s + 1)) for s in range(15)]
+
+
+def test_artifacts_and_links_reach_the_run(tracking_uri, tmp_path):
+    run_id = new_run(tracking_uri, "s5")
+    gif = tmp_path / "episode.gif"
+    gif.write_bytes(b"GIF89a")
+    media = tmp_path / "plots"
+    media.mkdir()
+    (media / "curve.png").write_bytes(b"png")
+    with MlflowMetricLogger(tracking_uri, run_id) as logger:
+        logger.log_artifact(gif, "media/rollout-0.gif")
+        logger.log_artifact(media)
+        logger.set_tags({"artifact.checkpoint": "file:///store/checkpoint/k/final.pt"})
+    client = client_for(tracking_uri)
+    assert client.get_run(run_id).data.tags["artifact.checkpoint"] == "file:///store/checkpoint/k/final.pt"
+    assert [f.path for f in client.list_artifacts(run_id, "media")] == ["media/rollout-0.gif"]
+    assert [f.path for f in client.list_artifacts(run_id, "plots")] == ["plots/curve.png"]
+
+
+def test_metrics_are_sent_in_batches_of_at_most_1000(mlflow_server):
+    run_id = new_run(mlflow_server.uri, "s6")
+    before = mlflow_server.requests_to("/runs/log-batch")
+    logger = MlflowMetricLogger(mlflow_server.uri, run_id, flush_interval_s=600)
+    for step in range(500):
+        logger.log_metrics({f"m{i}": step for i in range(5)}, step)  # 2,500 points
+    assert logger.close(timeout=60)
+    assert mlflow_server.requests_to("/runs/log-batch") - before == 3  # 1000 + 1000 + 500
+    assert len(history(mlflow_server.uri, run_id, "m4")) == 500
+
+
+def test_unreachable_server_buffers_and_catches_up(mlflow_server, relay):
+    run_id = new_run(mlflow_server.uri, "s7")
+    # The logger talks to the server through a relay that is down: nothing listens on its port.
+    logger = MlflowMetricLogger(relay.uri, run_id, batch_size=100, flush_interval_s=0.1,
+                                retry_initial_s=0.1, retry_max_s=0.3)
+    for step in range(300):
+        logger.log_metrics({"loss": float(step)}, step)  # never raises although nothing is reachable
+    assert not logger.flush(timeout=1.0)
+    assert logger.failed_attempts >= 1 and logger.pending == 300
+    assert "Connection" in logger.last_error
+    relay.up()  # the server is back
+    assert logger.flush(timeout=60)
+    relay.down()  # and gone again mid-job
+    for step in range(300, 350):
+        logger.log_metrics({"loss": float(step)}, step)
+    relay.up()
+    assert logger.close(timeout=60) and logger.dropped == 0
+    assert history(mlflow_server.uri, run_id, "loss") == [(s, float(s)) for s in range(350)]
+
+
+def test_buffer_is_bounded_and_close_never_raises(tmp_path):
+    dead = "http://127.0.0.1:9"  # the discard port: nothing answers
+    logger = MlflowMetricLogger(dead, "no-such-run", batch_size=10, max_buffered=50, retry_initial_s=0.05)
+    for step in range(80):
+        logger.log_metrics({"loss": step}, step)
+    assert logger.pending == 50 and logger.dropped == 30
+    assert logger.close(timeout=0.5) is False
+    assert logger.dropped == 80 and logger.pending == 0
+
+
+def test_bad_logger_settings_name_the_field():
+    with pytest.raises(ValueError, match="batch_size"):
+        MlflowMetricLogger("sqlite:///unused.db", "r", batch_size=5000)
+    with pytest.raises(ValueError, match="run_ids"):
+        MlflowMetricLogger("sqlite:///unused.db", [])
+
+
+def test_local_store_client_sees_what_the_logger_wrote(local_store):
+    uri = local_store
+    run_id = new_run(uri, "s8")
+    with MlflowMetricLogger(uri, run_id) as logger:
+        logger.log_metrics({"success": 0.5}, 0)
+    assert MlflowClient(uri).get_run(run_id).data.metrics == {"success": 0.5}

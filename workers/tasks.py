@@ -1,0 +1,283 @@
+"""Ray tasks around the hjepa_core stage functions: collect -> dataset, train -> checkpoint,
+evaluate -> metrics.
+
+Each task takes the stage's payload (the JSON of its spec, `StageSpec.payload`), the job's key,
+the artifact store's URI and, optionally, where to log in MLflow (`TrackingTarget` as a dict), and
+returns a small JSON-able result: `metrics` ({name: number}, stored in SQL for every run of the
+job), `step`, `artifacts` (records of what was written: name, kind, uri, `sha256:` checksum,
+size) and `details`. No service object crosses into or out of a task. The caller picks resources:
+
+    run_train.options(**ray_options(job.resources)).remote(payload, key, dataset_key, store_uri, tracking)
+
+Outputs live in the artifact store under `{kind}/{job key}` (kind: dataset, checkpoint,
+evaluation), published atomically. Every task is idempotent: a task that finds its output complete
+returns the same result without redoing the work (at-least-once delivery is safe), collection
+shards already written are kept, and a retried training job resumes from the latest checkpoint in
+its staging directory. Each task body is also a plain function (`*_stage`) that runs without Ray.
+
+Ray retries a task once by itself when its worker process dies (`max_retries=1`); every other
+failure returns to the caller, whose queue decides about retrying.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+from collections.abc import Callable, Mapping
+from numbers import Real
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # workers render headless; set before MuJoCo is imported
+
+import ray  # noqa: E402
+
+from hjepa_core.logging import MetricLogger, NullLogger  # noqa: E402
+from workers.artifacts import ArtifactStore, artifact_key, open_store  # noqa: E402
+from workers.tracking import MlflowMetricLogger, TrackingTarget  # noqa: E402
+
+DATASET, CHECKPOINT, EVALUATION = "dataset", "checkpoint", "evaluation"  # artifact kinds
+RESULT_FILE = "result.json"  # the task's result, stored inside its artifact: a retry returns it as is
+FINAL_CHECKPOINT = "final.pt"  # hjepa_core.training's name for the finished run's checkpoint
+PERIODIC_CHECKPOINTS = "ckpt-*.pt"
+KEEP_PERIODIC_CHECKPOINTS = False  # final.pt holds everything; periodic ones only serve resumption
+LOGGER_CLOSE_TIMEOUT_S = 30.0  # how long a finished stage waits for MLflow before giving up on it
+RAY_MAX_RETRIES = 1  # immediate retries by Ray on worker death; the queue handles the rest
+MIB = 1 << 20
+
+
+# ---------------------------------------------------------------------------------------------
+# Stage bodies (plain functions)
+
+
+def collect_shard_stage(payload: Mapping[str, Any], key: str, shard: int, store_uri: str) -> dict[str, Any]:
+    """Collect shard `shard` of the dataset into its staging directory (one unit of fan-out)."""
+    from hjepa_core.data import CollectSpec, collect_shard
+
+    spec = CollectSpec.model_validate(payload)
+    store = open_store(store_uri)
+    akey = artifact_key(DATASET, key)
+    if store.exists(akey):  # the dataset was finished by an earlier delivery
+        return {"shard": shard, "reused": True}
+    info = collect_shard(spec, shard, store.staging(akey))
+    return {"shard": shard, "reused": False, "trajectories": info.count, "sha256": info.sha256, "bytes": info.bytes}
+
+
+def finalize_collect_stage(
+    payload: Mapping[str, Any], key: str, store_uri: str, tracking: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """Write the manifest once every shard exists and publish the dataset."""
+    from hjepa_core.data import CollectSpec, finalize
+
+    spec = CollectSpec.model_validate(payload)
+    store = open_store(store_uri)
+    akey = artifact_key(DATASET, key)
+    if not store.exists(akey):
+        staging = store.staging(akey)
+        manifest = finalize(spec, staging)  # names the missing shards if any
+        result = {
+            "metrics": {"dataset_trajectories": manifest.trajectories, "dataset_bytes": manifest.total_bytes},
+            "step": 0,
+            "details": {
+                "dataset_hash": manifest.dataset_hash,
+                "shards": len(manifest.shards),
+                "bytes_per_trajectory": manifest.bytes_per_trajectory,
+                "policy_counts": manifest.policy_counts,
+            },
+        }
+        _write_result(staging, result)
+        store.publish(akey, staging, meta={"stage": "collect", "dataset_hash": manifest.dataset_hash})
+        logger = _logger(tracking)
+        _link(logger, store, akey)
+        _close(logger)
+    return _result(store, akey)
+
+
+def train_stage(
+    payload: Mapping[str, Any],
+    key: str,
+    dataset_key: str,
+    store_uri: str,
+    tracking: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train on the published dataset `dataset/{dataset_key}`; resume from the latest checkpoint a
+    previous attempt left in the staging directory; publish the checkpoint directory."""
+    from hjepa_core.configs.train import TrainSpec
+    from hjepa_core.training import read_checkpoint, train
+
+    spec = TrainSpec.model_validate(payload)
+    store = open_store(store_uri)
+    akey = artifact_key(CHECKPOINT, key)
+    if not store.exists(akey):
+        dataset = store.open_dir(artifact_key(DATASET, dataset_key))
+        work = store.staging(akey)
+        final = work / FINAL_CHECKPOINT
+        resume_from = None if final.exists() else latest_checkpoint(work)
+        if not final.exists():
+            logger = _logger(tracking)
+            try:
+                final = train(spec, dataset, work, resume_from=resume_from, logger=logger)
+                _link(logger, store, akey, FINAL_CHECKPOINT)
+            finally:
+                mlflow = _close(logger)
+        else:
+            mlflow = {}
+        state = read_checkpoint(final)
+        if not KEEP_PERIODIC_CHECKPOINTS:
+            for periodic in work.glob(PERIODIC_CHECKPOINTS):
+                periodic.unlink()
+        result = {
+            "metrics": _numbers(state.get("metrics", {})),
+            "step": int(state["step"]),
+            "details": {
+                "checkpoint": FINAL_CHECKPOINT,
+                "collapsed": bool(state.get("collapsed", False)),
+                "resumed_from": resume_from.name if resume_from else None,
+                "mlflow": mlflow,
+            },
+        }
+        _write_result(work, result)
+        store.publish(akey, work, meta={"stage": "train"})
+    return _result(store, akey)
+
+
+def evaluate_stage(
+    payload: Mapping[str, Any],
+    key: str,
+    checkpoint_key: str | None,
+    store_uri: str,
+    tracking: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Closed-loop evaluation of `checkpoint/{checkpoint_key}` (None: a baseline planner); the
+    metrics, per-episode details and rollout GIFs are published as one artifact."""
+    from hjepa_core.configs.evaluation import EvalSpec
+    from hjepa_core.evaluation.evaluate import evaluate
+
+    spec = EvalSpec.model_validate(payload)
+    store = open_store(store_uri)
+    akey = artifact_key(EVALUATION, key)
+    if not store.exists(akey):
+        checkpoint = None
+        if checkpoint_key is not None:
+            checkpoint = store.open_dir(artifact_key(CHECKPOINT, checkpoint_key)) / FINAL_CHECKPOINT
+        with store.writer(akey, meta={"stage": "evaluate"}) as out:
+            logger = _logger(tracking)
+            try:
+                report = evaluate(spec, checkpoint, logger=logger, media_dir=out / "media")
+                _link(logger, store, akey)
+            finally:
+                mlflow = _close(logger)  # uploads read the GIFs in `out`: before it moves into place
+            metrics = _numbers(report)
+            details = {k: v for k, v in report.items() if k not in metrics} | {"mlflow": mlflow}
+            # MLflow gets the summary at step `episodes` (after the per-episode points); SQL too.
+            _write_result(out, {"metrics": metrics, "step": spec.evaluation.episodes, "details": details})
+    return _result(store, akey)
+
+
+# ---------------------------------------------------------------------------------------------
+# The Ray tasks
+
+
+def _ray_task(stage: Callable[..., dict[str, Any]]) -> Any:
+    """The stage as a Ray remote function: torch's thread pool sized to the task's CPUs, and the
+    result tagged with the node that ran it."""
+
+    @functools.wraps(stage)
+    def task(*args: Any, **kwargs: Any) -> dict[str, Any]:
+        _limit_torch_threads()
+        result = stage(*args, **kwargs)
+        return result | {"node_id": ray.get_runtime_context().get_node_id()}  # where it ran, for the logs
+
+    return ray.remote(max_retries=RAY_MAX_RETRIES)(task)
+
+
+run_collect_shard = _ray_task(collect_shard_stage)
+run_finalize_collect = _ray_task(finalize_collect_stage)
+run_train = _ray_task(train_stage)
+run_evaluate = _ray_task(evaluate_stage)
+
+
+def ray_options(resources: Mapping[str, float]) -> dict[str, Any]:
+    """`.options(...)` for a job's resources ({num_cpus, num_gpus, memory_mb}, as in StageSpec)."""
+    options: dict[str, Any] = {"num_cpus": float(resources.get("num_cpus", 1)),
+                               "num_gpus": float(resources.get("num_gpus", 0))}
+    if resources.get("memory_mb"):
+        options["memory"] = int(resources["memory_mb"]) * MIB
+    return options
+
+
+def shard_count(payload: Mapping[str, Any]) -> int:
+    """How many `run_collect_shard` tasks a collect payload fans out to."""
+    from hjepa_core.data import CollectSpec
+
+    return CollectSpec.model_validate(payload).shard_count
+
+
+def latest_checkpoint(directory: Path) -> Path | None:
+    """The periodic checkpoint with the highest step (names are zero-padded), or None."""
+    found = sorted(Path(directory).glob(PERIODIC_CHECKPOINTS))
+    return found[-1] if found else None
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+
+
+def _logger(tracking: Mapping[str, Any] | None) -> MetricLogger:
+    target = TrackingTarget.model_validate(tracking) if tracking is not None else None
+    if target is None or not target.run_ids:
+        return NullLogger()
+    return MlflowMetricLogger(target.tracking_uri, target.run_ids)
+
+
+def _close(logger: MetricLogger) -> dict[str, Any]:
+    """Flush MLflow logging (bounded wait); report what could not be delivered instead of failing."""
+    if not isinstance(logger, MlflowMetricLogger):
+        return {}
+    delivered = logger.close(timeout=LOGGER_CLOSE_TIMEOUT_S)
+    return {"delivered": delivered, "dropped": logger.dropped, "last_error": logger.last_error}
+
+
+def _numbers(values: Mapping[str, Any]) -> dict[str, float]:
+    """The numeric entries (booleans as 0/1): what SQL stores as metrics."""
+    return {k: float(v) for k, v in values.items() if isinstance(v, Real)}
+
+
+def _write_result(directory: Path, result: Mapping[str, Any]) -> None:
+    (Path(directory) / RESULT_FILE).write_text(json.dumps(result, sort_keys=True, indent=1))
+
+
+def _link(logger: MetricLogger, store: ArtifactStore, akey: str, file: str | None = None) -> None:
+    """Tag the MLflow runs with where the artifact lives (known before it is published), e.g.
+    `artifact.checkpoint = file:///.../checkpoint/KEY/final.pt`: a link instead of a copy."""
+    if isinstance(logger, MlflowMetricLogger):
+        uri = store.uri_for(akey)
+        logger.set_tags({f"artifact.{akey.split('/', 1)[0]}": f"{uri}/{file}" if file else uri})
+
+
+def _result(store: ArtifactStore, akey: str) -> dict[str, Any]:
+    """The task's result, read back from the published artifact (so every delivery of the job
+    returns the same), with the artifact's record."""
+    directory = store.open_dir(akey)
+    completion = store.completion(akey)
+    result = json.loads((directory / RESULT_FILE).read_text())
+    kind = akey.split("/", 1)[0]
+    result["key"] = akey
+    result["artifacts"] = [{
+        "name": kind,
+        "kind": kind,
+        "uri": store.uri_for(akey),
+        "checksum": f"sha256:{completion.sha256}",
+        "size_bytes": completion.bytes,
+    }]
+    return result
+
+
+def _limit_torch_threads() -> None:
+    """Use as many torch threads as CPUs Ray gave the task (no oversubscription of shared nodes)."""
+    cpus = ray.get_runtime_context().get_assigned_resources().get("CPU")
+    if cpus:
+        import torch
+
+        torch.set_num_threads(max(1, int(cpus)))

@@ -1,0 +1,465 @@
+"""MLflow tracking: one MLflow experiment per sweep, one MLflow run per run row.
+
+Why an experiment per sweep (and not a parent run with nested children): the MLflow UI's run
+table, charts and compare view work within an experiment, so a sweep's runs are comparable the
+moment they appear, and nothing depends on a `parentRunId` tag that a retried or re-adopted job
+could forget (peers' "trials not nested under their sweep"). The experiment is named
+`hjepa/sweep-{sweep id}`; each run carries the tags `sweep`, `owner`, `spec_hash`, `seed` and
+`code_version`, and `hjepa.run_key` (the run row's id) so creating it again finds it instead of
+duplicating it.
+
+Params are every spec field, flattened to dotted paths and logged once: logging the same value
+again is a no-op, a different value is refused with `ParamConflictError` before MLflow's own
+error. Metrics go through `MlflowMetricLogger` (the `hjepa_core.logging.MetricLogger` interface),
+batched with `MlflowClient.log_batch` and buffered while the server is unreachable.
+
+Tracking URIs: a local store (`sqlite:///path/mlflow.db`, artifacts beside it) or a server
+(`http://host:5000`, artifacts through its `--serve-artifacts` proxy).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+import itertools
+import json
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from mlflow import MlflowClient
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.exceptions import MlflowException
+from pydantic import BaseModel
+
+from hjepa_core.configs.base import StrictModel
+
+log = logging.getLogger(__name__)
+
+EXPERIMENT_PREFIX = "hjepa/sweep-"
+RUN_KEY_TAG = "hjepa.run_key"
+RUN_TAGS = ("sweep", "owner", "spec_hash", "seed", "code_version")
+CONFIG_ARTIFACT = "config.json"
+SQLITE_PREFIX = "sqlite:///"
+LOCAL_ARTIFACTS_DIR = "mlflow-artifacts"  # beside a local store's database
+MAX_METRICS_PER_BATCH = 1000  # MLflow's limit for one log_batch call
+MAX_PARAMS_PER_BATCH = 100  # MLflow's limit for params (and tags) in one log_batch call
+MAX_PARAM_VALUE_LENGTH = 6000  # MLflow refuses longer param values
+# MLflow error codes that retrying cannot fix (everything else, e.g. a refused connection, is transient).
+PERMANENT_ERRORS = {"INVALID_PARAMETER_VALUE", "RESOURCE_DOES_NOT_EXIST", "INVALID_STATE", "BAD_REQUEST"}
+# While the logger's own buffer does the long retrying, each HTTP attempt should fail within
+# seconds instead of MLflow's default of 7 retries with backoff (about 4 minutes).
+FAIL_FAST_HTTP = {
+    "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1",
+    "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+    "MLFLOW_HTTP_REQUEST_TIMEOUT": "15",
+}
+
+
+class ParamConflictError(ValueError):
+    """A param was already logged to the run with a different value."""
+
+
+class TrackingTarget(StrictModel):
+    """What a stage task needs to log into MLflow: JSON-able, so it crosses into Ray tasks.
+
+    `run_ids` are the MLflow runs of every run row this stage serves (one dataset or checkpoint
+    serves several runs, and each run shows the curves of the stages it used)."""
+
+    tracking_uri: str
+    run_ids: list[str]
+
+
+# ---------------------------------------------------------------------------------------------
+# Experiments, runs, params
+
+
+def client_for(tracking_uri: str) -> MlflowClient:
+    return MlflowClient(tracking_uri=tracking_uri)
+
+
+@functools.cache
+def code_version() -> str:
+    """The git commit of the code (with `+dirty` for uncommitted changes), else the package version."""
+    repo = Path(__file__).resolve().parents[1]
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=10, check=True,
+        ).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "hjepa-lab==" + importlib.metadata.version("hjepa-lab")
+
+
+def experiment_name(sweep_id: str | int) -> str:
+    return f"{EXPERIMENT_PREFIX}{sweep_id}"
+
+
+def local_artifact_location(tracking_uri: str, sweep_id: str | int) -> str | None:
+    """Where a local (SQLite) store keeps a sweep's run artifacts: beside its database. MLflow's
+    own default, ./mlruns, would depend on the working directory of whichever process created
+    the experiment. None for a server, which decides itself (its artifact proxy)."""
+    if not tracking_uri.startswith(SQLITE_PREFIX):
+        return None
+    database = Path(tracking_uri.removeprefix(SQLITE_PREFIX)).resolve()
+    return (database.parent / LOCAL_ARTIFACTS_DIR / f"sweep-{sweep_id}").as_uri()
+
+
+def experiment_for_sweep(client: MlflowClient, sweep_id: str | int, artifact_location: str | None = None) -> str:
+    """The id of the sweep's MLflow experiment, created on first use (safe against a racing creator)."""
+    name = experiment_name(sweep_id)
+    found = client.get_experiment_by_name(name)
+    if found is not None:
+        return found.experiment_id
+    artifact_location = artifact_location or local_artifact_location(str(client.tracking_uri), sweep_id)
+    try:
+        return client.create_experiment(name, artifact_location=artifact_location, tags={"sweep": str(sweep_id)})
+    except MlflowException:
+        found = client.get_experiment_by_name(name)
+        if found is None:
+            raise
+        return found.experiment_id
+
+
+def find_run(client: MlflowClient, experiment_id: str, run_key: str) -> str | None:
+    runs = client.search_runs(
+        [experiment_id], filter_string=f"tags.`{RUN_KEY_TAG}` = '{run_key}'", max_results=2
+    )
+    return runs[0].info.run_id if runs else None
+
+
+def ensure_run(
+    client: MlflowClient,
+    experiment_id: str,
+    run_key: str,
+    tags: Mapping[str, Any],
+    run_name: str | None = None,
+) -> str:
+    """The MLflow run of a run row: found by its `hjepa.run_key` tag, created if there is none.
+
+    A scheduler restarted between creating the MLflow run and storing its id finds the same run
+    again. `tags` must name every one of RUN_TAGS."""
+    missing = [t for t in RUN_TAGS if t not in tags]
+    if missing:
+        raise ValueError(f"run tags missing {missing} (required: {list(RUN_TAGS)})")
+    existing = find_run(client, experiment_id, run_key)
+    if existing is not None:
+        return existing
+    all_tags = {k: str(v) for k, v in tags.items()} | {RUN_KEY_TAG: run_key}
+    return client.create_run(experiment_id, tags=all_tags, run_name=run_name).info.run_id
+
+
+def flatten_params(spec: BaseModel | Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Every field as `dotted.path -> str(value)`; lists and empty mappings become canonical JSON."""
+    data = spec.model_dump(mode="json") if isinstance(spec, BaseModel) else spec
+    flat: dict[str, str] = {}
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat |= flatten_params(value, prefix=path + ".")
+        elif isinstance(value, list | tuple | Mapping):
+            flat[path] = json.dumps(value, sort_keys=True, separators=(",", ":"))
+        else:
+            flat[path] = str(value)  # what MLflow itself stores for a param value
+    return flat
+
+
+def log_params_once(client: MlflowClient, run_id: str, params: Mapping[str, Any]) -> int:
+    """Log params that the run lacks; equal values already there are a no-op. Returns how many
+    were new. A different value for a logged param raises ParamConflictError and logs nothing."""
+    params = {k: str(v) for k, v in params.items()}
+    too_long = [k for k, v in params.items() if len(v) > MAX_PARAM_VALUE_LENGTH]
+    if too_long:
+        raise ValueError(f"param values longer than {MAX_PARAM_VALUE_LENGTH} characters: {too_long}")
+    logged = client.get_run(run_id).data.params
+    conflicts = {k: (logged[k], v) for k, v in params.items() if k in logged and logged[k] != v}
+    if conflicts:
+        detail = "; ".join(f"{k}: logged {old!r}, new {new!r}" for k, (old, new) in sorted(conflicts.items()))
+        raise ParamConflictError(f"run {run_id} already has different values for params ({detail})")
+    new = [Param(k, v) for k, v in sorted(params.items()) if k not in logged]
+    for i in range(0, len(new), MAX_PARAMS_PER_BATCH):
+        client.log_batch(run_id, params=new[i : i + MAX_PARAMS_PER_BATCH])
+    return len(new)
+
+
+def start_tracked_run(
+    tracking_uri: str,
+    sweep_id: str | int,
+    run_key: str,
+    spec: BaseModel | Mapping[str, Any],
+    tags: Mapping[str, Any],
+    run_name: str | None = None,
+) -> str:
+    """Everything the scheduler does once per run row: the sweep's experiment, the run (found or
+    created), `code_version` (filled in when the caller has none), every spec field as a param,
+    and the resolved config as `config.json`. Idempotent: calling it again returns the same run."""
+    client = client_for(tracking_uri)
+    experiment_id = experiment_for_sweep(client, sweep_id)
+    tags = {"code_version": code_version(), "sweep": str(sweep_id)} | dict(tags)
+    run_id = ensure_run(client, experiment_id, run_key, tags, run_name)
+    log_params_once(client, run_id, flatten_params(spec))
+    resolved = spec.model_dump(mode="json") if isinstance(spec, BaseModel) else dict(spec)
+    if CONFIG_ARTIFACT not in {f.path for f in client.list_artifacts(run_id)}:
+        client.log_dict(run_id, resolved, CONFIG_ARTIFACT)
+    return run_id
+
+
+def finish_run(tracking_uri: str, run_id: str, succeeded: bool) -> None:
+    client_for(tracking_uri).set_terminated(run_id, status="FINISHED" if succeeded else "FAILED")
+
+
+# ---------------------------------------------------------------------------------------------
+# Metrics and artifacts from a running stage
+
+
+class MlflowMetricLogger:
+    """A MetricLogger that writes into one or more MLflow runs, batched and failure-tolerant.
+
+    `log_metrics` only appends to a buffer; a background thread sends it with `log_batch` (at most
+    1000 metrics per call) when a batch is full, every `flush_interval_s`, and on `flush`. When
+    the server is unreachable the buffer keeps growing, up to `max_buffered` metrics per run (the
+    oldest are dropped beyond that and counted in `dropped`), and the thread retries after a
+    pause that doubles up to `retry_max_s`; so the job never fails because MLflow is down, and
+    once the server answers again the logger catches up.
+
+    Resuming: give it the run ids of existing MLflow runs (a retried job does). On its first
+    contact with each run the logger reads the last step logged per metric and skips points at or
+    before it, so a training job that resumes from a checkpoint does not log those steps twice.
+    """
+
+    def __init__(
+        self,
+        tracking_uri: str,
+        run_ids: str | Iterable[str],
+        *,
+        batch_size: int = MAX_METRICS_PER_BATCH,
+        flush_interval_s: float = 5.0,
+        max_buffered: int = 200_000,
+        retry_initial_s: float = 1.0,
+        retry_max_s: float = 30.0,
+    ) -> None:
+        if not 1 <= batch_size <= MAX_METRICS_PER_BATCH:
+            raise ValueError(f"batch_size must be in [1, {MAX_METRICS_PER_BATCH}], got {batch_size}")
+        if max_buffered < batch_size:
+            raise ValueError(f"max_buffered ({max_buffered}) must be at least batch_size ({batch_size})")
+        for name, value in FAIL_FAST_HTTP.items():
+            os.environ.setdefault(name, value)
+        self.tracking_uri = tracking_uri
+        self.run_ids = [run_ids] if isinstance(run_ids, str) else list(dict.fromkeys(run_ids))
+        if not self.run_ids:
+            raise ValueError("run_ids must name at least one MLflow run")
+        self.batch_size = batch_size
+        self.flush_interval_s = flush_interval_s
+        self.max_buffered = max_buffered
+        self.retry_initial_s = retry_initial_s
+        self.retry_max_s = retry_max_s
+        self.last: dict[str, float] = {}  # the latest value of each metric, for the stage's result
+        self.dropped = 0  # metrics lost to the buffer bound, refused by MLflow, or undelivered at close
+        self.failed_attempts = 0
+        self.last_error: str | None = None
+        self._client = client_for(tracking_uri)
+        self._metrics: dict[str, deque[Metric]] = {run_id: deque() for run_id in self.run_ids}
+        self._ops: deque[Callable[[], object]] = deque()  # artifact uploads and tags, one run each
+        self._resume_steps: dict[str, dict[str, int]] = {}  # run id -> metric -> last step before us
+        self._cond = threading.Condition()
+        self._closing = False
+        self._flushing = 0  # callers waiting in flush()
+        self._sending = False
+        self._thread = threading.Thread(target=self._run, name="mlflow-metric-logger", daemon=True)
+        self._thread.start()
+
+    # MetricLogger interface -----------------------------------------------------------------
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
+        timestamp = int(time.time() * 1000)
+        values = {k: float(v) for k, v in metrics.items()}
+        with self._cond:
+            self.last.update(values)
+            for queue in self._metrics.values():
+                queue.extend(Metric(k, v, timestamp, int(step)) for k, v in values.items())
+                overflow = len(queue) - self.max_buffered
+                if overflow > 0:
+                    if self.dropped == 0:
+                        log.warning("MLflow unreachable for long: buffer full, dropping the oldest metrics")
+                    for _ in range(overflow):
+                        queue.popleft()
+                    self.dropped += overflow
+            if self._full_batch():
+                self._cond.notify_all()
+
+    def log_artifact(self, path: Path, name: str | None = None) -> None:
+        """Upload a file or directory; `name` is its path inside the run's artifacts (default: its
+        own name at the top). The file must stay in place until the logger has flushed."""
+        path = Path(path)
+        self._queue_ops([functools.partial(self._upload, run_id, path, name) for run_id in self.run_ids])
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        """Tag every run, e.g. `artifact.checkpoint = file:///...` (a link to an artifact too big to copy)."""
+        batch = [RunTag(k, str(v)) for k, v in tags.items()]
+        self._queue_ops([functools.partial(self._client.log_batch, run_id, tags=batch) for run_id in self.run_ids])
+
+    def _queue_ops(self, ops: list[Callable[[], object]]) -> None:
+        with self._cond:
+            self._ops.extend(ops)
+            self._cond.notify_all()
+
+    # Control ---------------------------------------------------------------------------------
+
+    @property
+    def pending(self) -> int:
+        """Metrics, uploads and tags not yet delivered."""
+        with self._cond:
+            return self._pending()
+
+    def flush(self, timeout: float | None = 30.0) -> bool:
+        """Send everything now and wait for it; False if `timeout` ran out first (the buffer is
+        kept and delivery goes on in the background)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            self._flushing += 1
+            self._cond.notify_all()
+            try:
+                while self._pending() or self._sending:
+                    remaining = None if deadline is None else deadline - time.monotonic()
+                    if remaining is not None and remaining <= 0:
+                        return False
+                    self._cond.wait(timeout=remaining)
+                return True
+            finally:
+                self._flushing -= 1
+
+    def close(self, timeout: float | None = 30.0) -> bool:
+        """Flush for at most `timeout` seconds and stop the thread. Returns True when everything
+        was delivered; what was not is counted in `dropped` (a stage's final metrics also reach
+        SQL through the task's result, so they are kept either way)."""
+        delivered = self.flush(timeout)
+        with self._cond:
+            self._closing = True
+            self.dropped += sum(len(q) for q in self._metrics.values())
+            for queue in self._metrics.values():
+                queue.clear()
+            self._ops.clear()
+            self._cond.notify_all()
+        self._thread.join(timeout=5.0)
+        return delivered
+
+    def __enter__(self) -> MlflowMetricLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # The sending thread (all `_` methods below expect the caller to hold `_cond` unless noted)
+
+    def _pending(self) -> int:
+        return sum(len(q) for q in self._metrics.values()) + len(self._ops)
+
+    def _full_batch(self) -> bool:
+        return any(len(q) >= self.batch_size for q in self._metrics.values())
+
+    def _due(self, interval_ends: float) -> bool:
+        if not self._pending():
+            return False
+        return bool(self._flushing or self._ops or self._full_batch() or time.monotonic() >= interval_ends)
+
+    def _run(self) -> None:
+        pause = self.retry_initial_s
+        retry_at = 0.0
+        interval_ends = time.monotonic() + self.flush_interval_s
+        while True:
+            with self._cond:
+                while not self._closing and not (self._due(interval_ends) and time.monotonic() >= retry_at):
+                    wake_at = max(retry_at, interval_ends if self._pending() else time.monotonic() + 60)
+                    self._cond.wait(timeout=max(0.01, wake_at - time.monotonic()))
+                if self._closing:
+                    return
+                self._sending = True
+            try:
+                self._send_some()
+                pause, retry_at = self.retry_initial_s, 0.0
+            except Exception as e:  # unreachable server, locked sqlite, 5xx: keep the buffer, retry later
+                retry_at, pause = time.monotonic() + pause, min(pause * 2, self.retry_max_s)
+                with self._cond:
+                    self.failed_attempts += 1
+                    self.last_error = f"{type(e).__name__}: {e}"[:500]
+                if self.failed_attempts == 1:
+                    log.warning("MLflow logging failed; buffering and retrying: %s", self.last_error)
+            finally:
+                with self._cond:
+                    self._sending = False
+                    if not self._full_batch():
+                        interval_ends = time.monotonic() + self.flush_interval_s
+                    self._cond.notify_all()
+
+    def _send_some(self) -> None:
+        """Send every run one batch of metrics, then the queued uploads and tags (without the lock held).
+        Raises on a transient error; what was not sent stays queued."""
+        for run_id, queue in self._metrics.items():
+            with self._cond:
+                batch = list(itertools.islice(queue, self.batch_size))
+            if not batch:
+                continue
+            skip = self._steps_logged_before(run_id)
+            fresh = [m for m in batch if m.step > skip.get(m.key, -1)]
+            if fresh:
+                self._deliver(lambda: self._client.log_batch(run_id, metrics=fresh), len(fresh))
+            with self._cond:  # the batch is still the queue's head, unless the bound dropped some of it
+                for metric in batch:
+                    if queue and queue[0] is metric:
+                        queue.popleft()
+        while True:
+            with self._cond:
+                if not self._ops:
+                    return
+                op = self._ops[0]
+            self._deliver(op, 0)
+            with self._cond:
+                self._ops.popleft()
+
+    def _deliver(self, call: Callable[[], object], count: int) -> None:
+        """Make one MLflow call; a request MLflow refuses as invalid is dropped, not retried."""
+        try:
+            call()
+        except MlflowException as e:
+            if e.error_code not in PERMANENT_ERRORS:
+                raise
+            with self._cond:
+                self.dropped += count
+                self.last_error = f"{type(e).__name__}: {e}"[:500]
+            log.error("MLflow refused a logging request; dropped it: %s", e)
+        except FileNotFoundError as e:
+            log.error("artifact vanished before its upload; skipped: %s", e)
+
+    def _steps_logged_before(self, run_id: str) -> dict[str, int]:
+        if run_id not in self._resume_steps:
+            keys = self._client.get_run(run_id).data.metrics
+            self._resume_steps[run_id] = {
+                key: max(m.step for m in self._client.get_metric_history(run_id, key)) for key in keys
+            }
+        return self._resume_steps[run_id]
+
+    def _upload(self, run_id: str, path: Path, name: str | None) -> None:
+        name = name or path.name
+        if path.is_dir():
+            self._client.log_artifacts(run_id, str(path), artifact_path=name)
+            return
+        folder, _, filename = name.rpartition("/")
+        if filename == path.name:
+            self._client.log_artifact(run_id, str(path), artifact_path=folder or None)
+            return
+        with tempfile.TemporaryDirectory() as tmp:  # MLflow keeps a file's own name: copy it first
+            renamed = Path(tmp) / filename
+            shutil.copyfile(path, renamed)
+            self._client.log_artifact(run_id, str(renamed), artifact_path=folder or None)
