@@ -19,6 +19,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("service.cli.evaluate", "evaluate a checkpoint or a baseline in closed loop"),
     "fit": ("service.cli.fit", "fit the scaling law (Eq. 15) to a CSV or a sweep"),
     "bench": ("service.cli.bench", "run a benchmark and print JSON"),
+    "serve": ("service.cli.serve", "migrate the database and run the API (+ scheduler)"),
+    "submit": ("service.cli.submit", "submit a sweep spec (YAML or JSON) to the API"),
+    "status": ("service.cli.status", "progress bars of a sweep"),
+    "runs": ("service.cli.runs", "list runs with filters (sweep, status, spec fields, metrics)"),
+    "cancel": ("service.cli.cancel", "cancel a sweep, a run or a job"),
+    "retry": ("service.cli.retry", "re-queue the failed runs of a sweep (or one run)"),
+    "token": ("service.cli.token", "create, list or revoke API tokens (bootstraps the first admin)"),
 }
 
 

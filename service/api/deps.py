@@ -1,0 +1,70 @@
+"""FastAPI dependencies: the database session, the authenticated member, settings.
+
+`SessionDep` is a write session (SQLite: `BEGIN IMMEDIATE`) for mutating methods and a read
+session for GET/HEAD; routes that change data call `session.commit()` themselves, anything
+uncommitted is rolled back when the request ends.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, Path, Query, Request, Security
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
+
+from service import auth
+from service.db import Database
+from service.models import User
+from service.settings import Settings
+
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+MAX_ID = 2**31 - 1  # ids are 32-bit integers in both databases
+MAX_PAGE = 1000
+MAX_OFFSET = 10_000_000
+
+
+def get_db(request: Request) -> Database:
+    return request.app.state.db
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_session(request: Request, db: Annotated[Database, Depends(get_db)]) -> Iterator[Session]:
+    session = db.session(write=request.method not in SAFE_METHODS)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+BEARER = HTTPBearer(auto_error=False, description="a member's API token (`hjepa token create`)")
+
+
+def get_current_user(request: Request, db: Annotated[Database, Depends(get_db)],
+                     _: Annotated[HTTPAuthorizationCredentials | None, Security(BEARER)] = None) -> User:
+    """The member behind the bearer token (401 without a valid one). Its own short read
+    transaction, so a route can do slow work before it opens a write transaction.
+    (`BEARER` only documents the scheme in OpenAPI; the header is checked here.)"""
+    with db.read() as session:
+        return auth.authenticate(session, request.headers.get("authorization"))
+
+
+def get_admin(user: Annotated[User, Depends(get_current_user)]) -> User:
+    auth.require_admin(user)
+    return user
+
+
+DatabaseDep = Annotated[Database, Depends(get_db)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+CurrentUser = Annotated[User, Depends(get_current_user)]
+AdminUser = Annotated[User, Depends(get_admin)]
+
+IdPath = Annotated[int, Path(ge=1, le=MAX_ID)]
+OptionalId = Annotated[int | None, Query(ge=1, le=MAX_ID)]
+Limit = Annotated[int, Query(ge=1, le=MAX_PAGE)]
+Offset = Annotated[int, Query(ge=0, le=MAX_OFFSET)]

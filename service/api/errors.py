@@ -1,0 +1,115 @@
+"""Every bad request becomes a 4xx that names what was wrong; nothing leaks as a 500.
+
+Validation problems answer `{"detail": [{"loc": [...], "msg": ..., "type": ...}]}` (FastAPI's
+shape: `loc` is the field path, starting with body / query / path / header); other errors
+answer `{"detail": "message"}`. Unexpected exceptions are logged and answer a bare 500 that
+reveals nothing (no input, no token).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+
+from hjepa_core.configs.experiment import SpecError
+from service.auth import AuthError, PermissionDenied
+from service.crud import FilterError
+from service.sweeps import IdempotencyConflict, QuotaExceeded, SweepTooLarge
+
+log = logging.getLogger("hjepa.api")
+
+
+class NotFound(Exception):
+    def __init__(self, what: str, ident: Any):
+        super().__init__(f"{what} {ident} not found")
+
+
+class Conflict(Exception):
+    """The request is valid but clashes with the current state (409). `loc` names the field."""
+
+    def __init__(self, loc: tuple[str, ...], message: str):
+        super().__init__(message)
+        self.loc = loc
+
+
+class UnsupportedMediaType(Exception):
+    """A body in a format the route does not read (415)."""
+
+
+class BodyTooLarge(Exception):
+    def __init__(self, limit: int):
+        super().__init__(f"request body exceeds {limit} bytes")
+
+
+def problem(status: int, loc: tuple, message: str, kind: str) -> JSONResponse:
+    return JSONResponse(status_code=status, content={"detail": [{"loc": list(loc), "msg": message, "type": kind}]})
+
+
+def _clean(errors: list[dict[str, Any]], prefix: tuple = ()) -> list[dict[str, Any]]:
+    """loc, msg and type only: echoing the input could return megabytes, or a secret."""
+    return [{"loc": [*prefix, *e["loc"]], "msg": e["msg"], "type": e["type"]} for e in errors]
+
+
+def install(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def request_invalid(_: Request, error: RequestValidationError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": _clean(list(error.errors()))})
+
+    @app.exception_handler(ValidationError)
+    async def body_invalid(_: Request, error: ValidationError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": _clean(error.errors(include_url=False), ("body",))})
+
+    @app.exception_handler(SpecError)
+    async def spec_invalid(_: Request, error: SpecError) -> JSONResponse:
+        loc = error.loc if error.loc[:1] == ("body",) else ("body", *error.loc)  # specs arrive in the body
+        return problem(422, loc, error.message, "value_error")
+
+    @app.exception_handler(FilterError)
+    async def filter_invalid(_: Request, error: FilterError) -> JSONResponse:
+        return problem(422, error.loc, str(error), "value_error")
+
+    @app.exception_handler(SweepTooLarge)
+    async def too_large(_: Request, error: SweepTooLarge) -> JSONResponse:
+        return problem(422, error.loc, str(error), "sweep_too_large")
+
+    @app.exception_handler(IdempotencyConflict)
+    async def idempotency(_: Request, error: IdempotencyConflict) -> JSONResponse:
+        return problem(422, error.loc, str(error), "idempotency_conflict")
+
+    @app.exception_handler(QuotaExceeded)
+    async def over_quota(_: Request, error: QuotaExceeded) -> JSONResponse:
+        return problem(429, error.loc, str(error), "quota_exceeded")
+
+    @app.exception_handler(Conflict)
+    async def conflict(_: Request, error: Conflict) -> JSONResponse:
+        return problem(409, error.loc, str(error), "conflict")
+
+    @app.exception_handler(UnsupportedMediaType)
+    async def media_type(_: Request, error: UnsupportedMediaType) -> JSONResponse:
+        return problem(415, ("header", "content-type"), str(error), "unsupported_media_type")
+
+    @app.exception_handler(BodyTooLarge)
+    async def body_too_large(_: Request, error: BodyTooLarge) -> JSONResponse:
+        return problem(413, ("body",), str(error), "body_too_large")
+
+    @app.exception_handler(AuthError)
+    async def unauthenticated(_: Request, error: AuthError) -> JSONResponse:
+        return JSONResponse(status_code=401, content={"detail": str(error)}, headers={"WWW-Authenticate": "Bearer"})
+
+    @app.exception_handler(PermissionDenied)
+    async def forbidden(_: Request, error: PermissionDenied) -> JSONResponse:
+        return JSONResponse(status_code=403, content={"detail": str(error)})
+
+    @app.exception_handler(NotFound)
+    async def not_found(_: Request, error: NotFound) -> JSONResponse:
+        return JSONResponse(status_code=404, content={"detail": str(error)})
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, error: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return JSONResponse(status_code=500, content={"detail": "internal server error"})

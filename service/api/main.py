@@ -1,0 +1,65 @@
+"""The app factory. `create_app(settings)` wires the database, error handlers, body limit and
+routes; background services (issue 6's Ray scheduler) start and stop with the app.
+
+The app never creates tables: run the migrations first (`hjepa serve` does, via
+`service.db.upgrade`); `/ready` answers 503 until the schema is at the head revision.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator, Sequence
+from contextlib import asynccontextmanager
+from typing import Protocol
+
+from fastapi import FastAPI
+
+from hjepa_core.configs.experiment import ExperimentSpec
+from service.api import errors
+from service.api.limits import BodyLimit
+from service.api.routes import artifacts, health, jobs, runs, sweeps, users
+from service.db import Database
+from service.settings import Settings
+
+
+class BackgroundService(Protocol):
+    """Something that runs beside the API, e.g. the scheduler that drives `service.queue.JobQueue`."""
+
+    def start(self, db: Database, settings: Settings) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+def create_app(settings: Settings | None = None, services: Sequence[BackgroundService] = (),
+               db: Database | None = None) -> FastAPI:
+    settings = settings or Settings()
+    database = db or Database(settings.database_url)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        ExperimentSpec(task="reach")  # warm up: the first validation imports the model code (seconds)
+        for service in services:
+            service.start(database, settings)
+        try:
+            yield
+        finally:
+            for service in reversed(services):
+                service.stop()
+            if db is None:
+                database.dispose()
+
+    app = FastAPI(title="hjepa-lab", version="0.1.0", lifespan=lifespan,
+                  description="Sweeps of H-JEPA experiments: submit, watch, cancel, retry, query results.")
+    app.state.settings = settings
+    app.state.db = database
+    errors.install(app)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    for module in (health, users, sweeps, runs, jobs, artifacts):
+        app.include_router(module.router)
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            app.openapi_schema = sweeps.add_sweep_spec_schema(FastAPI.openapi(app))
+        return app.openapi_schema
+
+    app.openapi = openapi
+    return app

@@ -1,0 +1,1 @@
+"""One router per resource: health, users (and tokens), sweeps, runs, jobs, artifacts."""

@@ -1,0 +1,60 @@
+"""Jobs: listing, one job with its payload, result and artifacts, its log tail; cancel."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import sqlalchemy as sa
+from fastapi import APIRouter
+from fastapi.responses import PlainTextResponse
+
+from service import auth, control, crud
+from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep
+from service.api.errors import NotFound
+from service.api.schemas import JobDetail, JobSummary, Outcome, Page
+from service.models import Job
+from service.states import JobStatus, Stage
+
+router = APIRouter(tags=["jobs"])
+
+
+@router.get("/jobs", response_model=Page[JobSummary])
+def list_jobs(_: CurrentUser, session: SessionDep, stage: Stage | None = None, status: JobStatus | None = None,
+              sweep_id: OptionalId = None, run_id: OptionalId = None, limit: Limit = 50,
+              offset: Offset = 0) -> dict[str, Any]:
+    conditions = crud.job_conditions(stage, status, sweep_id, run_id)
+    total = session.scalar(sa.select(sa.func.count()).select_from(Job).where(*conditions)) or 0
+    items = session.scalars(sa.select(Job).where(*conditions).order_by(Job.id).limit(limit).offset(offset)).all()
+    return {"items": items, "total": total, "limit": limit, "offset": offset}
+
+
+def _job(session, job_id: int) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise NotFound("job", job_id)
+    return job
+
+
+@router.get("/jobs/{job_id}", response_model=JobDetail)
+def get_job(job_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, Any]:
+    return crud.job_detail(session, _job(session, job_id))
+
+
+@router.get("/jobs/{job_id}/log", response_class=PlainTextResponse)
+def job_log(job_id: IdPath, _: CurrentUser, session: SessionDep) -> str:
+    """The last lines the worker reported (heartbeats and the final report carry them)."""
+    return _job(session, job_id).log_tail or ""
+
+
+@router.post("/jobs/{job_id}/cancel", response_model=Outcome)
+def cancel_job(job_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+    """Cancel a job and what waits on it. Members may cancel only work that no other
+    member's live run needs; admins may cancel anything."""
+    job = _job(session, job_id)
+    if not user.is_admin:
+        owners = control.live_run_owners(session, job.id) or {job.owner_id}
+        if owners != {user.id}:
+            raise auth.PermissionDenied("this job is needed by another member's runs")
+    outcome = control.cancel_job(session, job)
+    session.commit()
+    return outcome

@@ -1,0 +1,86 @@
+"""Runs: filtered, paginated listing; one run with its jobs and metrics; cancel; retry."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import sqlalchemy as sa
+from fastapi import APIRouter, Query
+
+from service import auth, control, crud
+from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep
+from service.api.errors import NotFound
+from service.api.schemas import MetricOut, Outcome, Page, RunDetail, RunOut
+from service.models import ExperimentSpecRecord, Job, Metric, Run, RunJob, User
+from service.states import RunStatus
+
+router = APIRouter(tags=["runs"])
+
+MAX_FILTERS = 20
+
+
+@router.get("/runs", response_model=Page[RunOut])
+def list_runs(
+    _: CurrentUser,
+    session: SessionDep,
+    sweep_id: OptionalId = None,
+    status: RunStatus | None = None,
+    owner: Annotated[str | None, Query(max_length=64)] = None,
+    spec: Annotated[list[str], Query(max_length=MAX_FILTERS,
+                                     description="PATH=VALUE on the run's spec, e.g. model.preset=nano")] = [],  # noqa: B006
+    metric: Annotated[list[str], Query(max_length=MAX_FILTERS,
+                                       description="KEY OP NUMBER on the latest value, e.g. success_rate>=0.5")] = [],  # noqa: B006
+    limit: Limit = 50,
+    offset: Offset = 0,
+) -> dict[str, Any]:
+    """Runs in id order. Filters combine with AND; `spec` and `metric` may repeat."""
+    filters = crud.RunFilters(sweep_id=sweep_id, status=status, owner=owner, spec=spec, metric=metric)
+    items, total = crud.list_runs(session, filters, limit, offset)
+    return {"items": items, "total": total, "limit": limit, "offset": offset}
+
+
+def _run(session, run_id: int) -> Run:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise NotFound("run", run_id)
+    return run
+
+
+@router.get("/runs/{run_id}", response_model=RunDetail)
+def get_run(run_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, Any]:
+    run = _run(session, run_id)
+    owner = session.scalar(sa.select(User.name).where(User.id == run.owner_id))
+    jobs = session.scalars(sa.select(Job).join(RunJob, RunJob.job_id == Job.id)
+                           .where(RunJob.run_id == run.id).order_by(Job.id)).all()
+    metrics = crud.latest_metrics(session, [run.id]).get(run.id, {})
+    spec = session.get(ExperimentSpecRecord, run.spec_hash).spec
+    return {**crud.run_dict(run, owner, metrics), "spec": spec, "jobs": jobs}
+
+
+@router.get("/runs/{run_id}/metrics", response_model=list[MetricOut])
+def run_metrics(run_id: IdPath, _: CurrentUser, session: SessionDep,
+                key: Annotated[str | None, Query(max_length=128)] = None) -> list[Metric]:
+    """Every stored value (all steps) of the run's metrics, optionally of one key."""
+    run = _run(session, run_id)
+    query = sa.select(Metric).where(Metric.run_id == run.id)
+    if key is not None:
+        query = query.where(Metric.key == key)
+    return list(session.scalars(query.order_by(Metric.key, Metric.step)))
+
+
+@router.post("/runs/{run_id}/cancel", response_model=Outcome)
+def cancel_run(run_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+    run = _run(session, run_id)
+    auth.require_owner(user, run.owner_id, "this run")
+    outcome = control.cancel_runs(session, [run.id])
+    session.commit()
+    return outcome
+
+
+@router.post("/runs/{run_id}/retry", response_model=Outcome)
+def retry_run(run_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+    run = _run(session, run_id)
+    auth.require_owner(user, run.owner_id, "this run")
+    outcome = control.retry_failed(session, [run.id])
+    session.commit()
+    return outcome

@@ -1,0 +1,128 @@
+"""Sweeps: submit (YAML or JSON, idempotent under Idempotency-Key), list, progress, cancel, retry."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import sqlalchemy as sa
+from fastapi import APIRouter, Header, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+
+from hjepa_core.configs.experiment import SweepSpec, parse_document
+from service import auth, control, crud
+from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep
+from service.api.errors import NotFound, UnsupportedMediaType
+from service.api.schemas import Outcome, Page, SweepCreated, SweepDetail, SweepOut
+from service.models import IDEMPOTENCY_KEY_LENGTH, Sweep, User
+from service.sweeps import StoredSweep, check_declared_size, request_hash, submit_sweep
+
+router = APIRouter(tags=["sweeps"])
+
+JSON_TYPES = {"application/json"}
+YAML_TYPES = {"application/yaml", "application/x-yaml", "text/yaml", "text/x-yaml"}
+TEXT_TYPES = {"", "text/plain", "application/octet-stream"}  # the format is detected from the text
+
+SWEEP_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {"schema": {"$ref": "#/components/schemas/SweepSpec"}},
+        "application/yaml": {"schema": {"type": "string", "description": "a SweepSpec written as YAML"}},
+    },
+}
+
+
+def add_sweep_spec_schema(openapi: dict[str, Any]) -> dict[str, Any]:
+    """The body of POST /sweeps is read raw (JSON or YAML), so its schema is added by hand."""
+    schema = SweepSpec.model_json_schema(ref_template="#/components/schemas/{model}")
+    components = openapi.setdefault("components", {}).setdefault("schemas", {})
+    components.update(schema.pop("$defs", {}))
+    components["SweepSpec"] = schema
+    return openapi
+
+
+def _format(content_type: str | None) -> str | None:
+    media = (content_type or "").split(";")[0].strip().lower()
+    if media in JSON_TYPES:
+        return "json"
+    if media in YAML_TYPES:
+        return "yaml"
+    if media in TEXT_TYPES:
+        return None
+    raise UnsupportedMediaType(f"unsupported media type {media!r}; send JSON or YAML")
+
+
+def _created(stored: StoredSweep) -> dict[str, Any]:
+    return {"sweep_id": stored.sweep_id, "runs": len(stored.run_ids), "run_ids": stored.run_ids,
+            "jobs_created": stored.jobs_created, "jobs_reused": stored.jobs_reused, "replayed": stored.replayed}
+
+
+@router.post("/sweeps", status_code=status.HTTP_202_ACCEPTED, response_model=SweepCreated,
+             openapi_extra={"requestBody": SWEEP_BODY},
+             responses={413: {"description": "body too large"}, 415: {"description": "neither JSON nor YAML"},
+                        422: {"description": "invalid spec"},
+                        429: {"description": "over the member's quota of unfinished runs"}})
+async def create_sweep(
+    request: Request,
+    response: Response,
+    user: CurrentUser,
+    db: DatabaseDep,
+    settings: SettingsDep,
+    idempotency_key: Annotated[str | None, Header(min_length=1, max_length=IDEMPOTENCY_KEY_LENGTH)] = None,
+) -> dict[str, Any]:
+    """Expand a SweepSpec into runs and stage jobs (one transaction). Repeating the request
+    with the same `Idempotency-Key` returns the same sweep instead of creating another."""
+    fmt = _format(request.headers.get("content-type"))
+    body = await request.body()
+
+    def submit() -> StoredSweep:
+        document = parse_document(body, fmt)
+        check_declared_size(document, settings.max_sweep_runs)
+        spec = SweepSpec.model_validate(document)
+        return submit_sweep(db, user, spec, settings, idempotency_key, request_hash(body))
+
+    stored = await run_in_threadpool(submit)
+    response.headers["Location"] = f"/sweeps/{stored.sweep_id}"
+    return _created(stored)
+
+
+@router.get("/sweeps", response_model=Page[SweepOut])
+def list_sweeps(_: CurrentUser, session: SessionDep, limit: Limit = 50, offset: Offset = 0,
+                owner: Annotated[str | None, Query(max_length=64)] = None) -> dict[str, Any]:
+    items, total = crud.list_sweeps(session, owner, limit, offset)
+    return {"items": items, "total": total, "limit": limit, "offset": offset}
+
+
+def _sweep(session, sweep_id: int) -> Sweep:
+    sweep = session.get(Sweep, sweep_id)
+    if sweep is None:
+        raise NotFound("sweep", sweep_id)
+    return sweep
+
+
+@router.get("/sweeps/{sweep_id}", response_model=SweepDetail)
+def get_sweep(sweep_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, Any]:
+    """The sweep, its spec, and progress: runs per status, jobs per stage and status."""
+    sweep = _sweep(session, sweep_id)
+    owner = session.scalar(sa.select(User.name).where(User.id == sweep.owner_id))
+    runs = crud.run_counts(session, [sweep.id])[sweep.id]
+    return {**crud.sweep_dict(sweep, owner, runs), "spec": sweep.spec, "jobs": crud.job_counts(session, sweep.id)}
+
+
+@router.post("/sweeps/{sweep_id}/cancel", response_model=Outcome)
+def cancel_sweep(sweep_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+    """Cancel every unfinished run; work that another member's live run needs keeps going."""
+    sweep = _sweep(session, sweep_id)
+    auth.require_owner(user, sweep.owner_id, "this sweep")
+    outcome = control.cancel_sweep(session, sweep)
+    session.commit()
+    return outcome
+
+
+@router.post("/sweeps/{sweep_id}/retry-failed", response_model=Outcome)
+def retry_failed(sweep_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+    """Re-queue only the failed runs (their failed jobs and what waited on them)."""
+    sweep = _sweep(session, sweep_id)
+    auth.require_owner(user, sweep.owner_id, "this sweep")
+    outcome = control.retry_sweep(session, sweep)
+    session.commit()
+    return outcome

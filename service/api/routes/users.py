@@ -1,0 +1,72 @@
+"""Members and their API tokens. Admins manage members; a member manages their own tokens."""
+
+from __future__ import annotations
+
+import sqlalchemy as sa
+from fastapi import APIRouter, Response, status
+
+from service import auth
+from service.api.deps import AdminUser, CurrentUser, IdPath, SessionDep
+from service.api.errors import Conflict, NotFound
+from service.api.schemas import TokenCreate, TokenCreated, TokenOut, UserCreate, UserOut
+from service.models import ApiToken, User, utcnow
+
+router = APIRouter(tags=["users"])
+
+
+@router.get("/users/me", response_model=UserOut)
+def me(user: CurrentUser) -> User:
+    return user
+
+
+@router.get("/users", response_model=list[UserOut])
+def list_users(_: AdminUser, session: SessionDep, name: str | None = None) -> list[User]:
+    query = sa.select(User).order_by(User.id)
+    if name is not None:
+        query = query.where(User.name == name)
+    return list(session.scalars(query))
+
+
+@router.post("/users", response_model=UserOut, status_code=status.HTTP_201_CREATED)
+def create_user(body: UserCreate, _: AdminUser, session: SessionDep) -> User:
+    if session.scalar(sa.select(User.id).where(User.name == body.name)) is not None:
+        raise Conflict(("body", "name"), f"a member named {body.name!r} already exists")
+    user = auth.create_user(session, body.name, body.is_admin)
+    session.commit()
+    return user
+
+
+def _user_for_tokens(session, caller: User, user_id: int) -> User:
+    user = session.get(User, user_id)
+    if user is None:
+        raise NotFound("user", user_id)
+    auth.require_owner(caller, user.id, "these tokens")
+    return user
+
+
+@router.post("/users/{user_id}/tokens", response_model=TokenCreated, status_code=status.HTTP_201_CREATED)
+def create_token(user_id: IdPath, caller: CurrentUser, session: SessionDep, body: TokenCreate | None = None) -> dict:
+    """A new token for the member (admins: for anyone). The token appears in this response only."""
+    user = _user_for_tokens(session, caller, user_id)
+    row, token = auth.issue_token(session, user, (body or TokenCreate()).label)
+    session.commit()
+    return {**TokenOut.model_validate(row).model_dump(), "token": token}
+
+
+@router.get("/users/{user_id}/tokens", response_model=list[TokenOut])
+def list_tokens(user_id: IdPath, caller: CurrentUser, session: SessionDep) -> list[ApiToken]:
+    user = _user_for_tokens(session, caller, user_id)
+    return list(session.scalars(sa.select(ApiToken).where(ApiToken.user_id == user.id).order_by(ApiToken.id)))
+
+
+@router.delete("/tokens/{token_id}", status_code=status.HTTP_204_NO_CONTENT)
+def revoke_token(token_id: IdPath, caller: CurrentUser, session: SessionDep) -> Response:
+    row = session.get(ApiToken, token_id)
+    if row is None:
+        raise NotFound("token", token_id)
+    auth.require_owner(caller, row.user_id, "this token")
+    row.revoked_at = row.revoked_at or utcnow()
+    session.commit()
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+

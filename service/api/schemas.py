@@ -1,0 +1,155 @@
+"""Request and response bodies of the REST API (the specs themselves live in hjepa_core)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Generic, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from service.models import NAME_LENGTH
+from service.states import JobStatus, RunStatus, Stage
+
+T = TypeVar("T")
+USER_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.@-]*$"
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Out(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+# -- users and tokens -----------------------------------------------------------------------------
+class UserCreate(Strict):
+    name: str = Field(min_length=1, max_length=64, pattern=USER_NAME_PATTERN)
+    is_admin: bool = False
+
+
+class UserOut(Out):
+    id: int
+    name: str
+    is_admin: bool
+    created_at: datetime
+
+
+class TokenCreate(Strict):
+    label: str = Field("", max_length=NAME_LENGTH)
+
+
+class TokenOut(Out):
+    id: int
+    user_id: int
+    label: str
+    created_at: datetime
+    revoked_at: datetime | None = None
+
+
+class TokenCreated(TokenOut):
+    token: str = Field(description="shown only now; the service stores its SHA-256 hash")
+
+
+# -- sweeps ---------------------------------------------------------------------------------------
+class SweepCreated(BaseModel):
+    sweep_id: int
+    runs: int
+    run_ids: list[int]
+    jobs_created: int
+    jobs_reused: int
+    replayed: bool = Field(False, description="true when an Idempotency-Key replay returned the earlier sweep")
+
+
+class SweepOut(BaseModel):
+    id: int
+    name: str
+    owner: str
+    priority: int
+    created_at: datetime
+    cancelled_at: datetime | None
+    runs: dict[RunStatus, int] = Field(description="run count per status")
+
+
+class SweepDetail(SweepOut):
+    spec: dict[str, Any]
+    jobs: dict[Stage, dict[JobStatus, int]] = Field(description="job count per stage and status")
+
+
+class Outcome(BaseModel):
+    runs: int
+    jobs: int
+
+
+# -- runs, jobs, artifacts ------------------------------------------------------------------------
+class RunOut(BaseModel):
+    id: int
+    sweep_id: int
+    owner: str
+    cell: int
+    seed: int
+    status: RunStatus
+    params: dict[str, Any]
+    spec_hash: str
+    mlflow_run_id: str | None
+    created_at: datetime
+    updated_at: datetime
+    metrics: dict[str, float] = Field(default_factory=dict, description="latest value of each metric")
+
+
+class JobSummary(Out):
+    id: int
+    key: str
+    stage: Stage
+    status: JobStatus
+    priority: int
+    attempts: int
+    max_attempts: int
+    worker_id: str | None
+    num_cpus: float
+    num_gpus: float
+    memory_mb: int
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    error: str | None
+
+
+class RunDetail(RunOut):
+    spec: dict[str, Any]
+    jobs: list[JobSummary]
+
+
+class MetricOut(Out):
+    key: str
+    step: int
+    value: float
+
+
+class ArtifactOut(Out):
+    id: int
+    job_id: int
+    name: str
+    kind: str
+    uri: str
+    checksum: str
+    size_bytes: int
+    created_at: datetime
+
+
+class JobDetail(JobSummary):
+    payload: dict[str, Any]
+    result: dict[str, Any] | None
+    depends_on: list[int]
+    run_ids: list[int]
+    lease_expires_at: datetime | None
+    heartbeat_at: datetime | None
+    not_before: datetime | None
+    artifacts: list[ArtifactOut]
+
+
+class Page(BaseModel, Generic[T]):
+    items: list[T]
+    total: int
+    limit: int
+    offset: int

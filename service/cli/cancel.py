@@ -1,0 +1,25 @@
+"""`hjepa cancel sweep|run|job ID`: stop work; work another member's live run needs goes on."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from service.client import ApiError, Client
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("kind", choices=["sweep", "run", "job"])
+    parser.add_argument("id", type=int)
+    parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
+
+
+def run(args: argparse.Namespace, client: Client | None = None) -> int:
+    client = client or Client.from_settings(api_url=args.api_url)
+    try:
+        outcome = client.cancel(args.kind, args.id)
+    except ApiError as error:
+        print(f"hjepa cancel: {error}", file=sys.stderr)
+        return 1
+    print(f"cancelled {outcome['runs']} runs and {outcome['jobs']} jobs")
+    return 0

@@ -1,0 +1,127 @@
+"""`hjepa evaluate`: closed-loop evaluation of a checkpoint or a baseline; prints the metrics.
+
+    hjepa evaluate --planner mpc --task push --episodes 20 --seeds 0 1 2 3 4
+    hjepa evaluate --checkpoint runs/x/final.pt --planner hierarchical --seeds 0 1 2 3 4 --media-dir media/
+    hjepa evaluate --config eval.yaml [--checkpoint CKPT]      # an EvalSpec as YAML (flags override it)
+
+With a checkpoint, the env's task, observation mode and image size default to the checkpoint's. Each run
+seed s evaluates episodes with seeds evaluation_seed(s, i) (never a training seed); with several seeds the
+last lines give each metric's mean and σ across seeds. The last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from hjepa_core.configs.evaluation import EvalSpec
+from hjepa_core.configs.planner import LEARNED_KINDS, PlannerKind
+from hjepa_core.evaluation.evaluate import checkpoint_device, evaluate_model, load_checkpoint
+from hjepa_core.evaluation.metrics import aggregate_seeds
+from hjepa_core.logging import JsonlLogger
+
+PLANNERS = list(PlannerKind.__args__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", type=Path, help="a training checkpoint (needed by flat / hierarchical)")
+    parser.add_argument("--planner", choices=PLANNERS, help="default: hierarchical (flat for a one-level checkpoint), mpc without a checkpoint")
+    parser.add_argument("--task", choices=["reach", "push"], help="default: the checkpoint's task")
+    parser.add_argument("--obs-mode", choices=["pixels", "state"], help="default: the checkpoint's, else state")
+    parser.add_argument("--image-size", type=int, help="default: the checkpoint's (pixels mode)")
+    parser.add_argument("--episode-steps", type=int, help="EnvConfig.episode_steps (default 100)")
+    parser.add_argument("--episodes", type=int, help="episodes per seed (EvalConfig.episodes, default 20)")
+    parser.add_argument("--media-episodes", type=int, help="GIFs per seed (EvalConfig.media_episodes)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=None, help="run seeds (default: the spec's, 0)")
+    parser.add_argument("--config", type=Path, help="an EvalSpec YAML/JSON file; flags override its fields")
+    parser.add_argument("--media-dir", type=Path, help="write rollout GIFs here (pixels mode)")
+    parser.add_argument("--log", type=Path, help="append per-episode and summary metrics to this JSONL file")
+
+
+def _model_defaults(model: Any) -> dict[str, Any]:
+    env = {"obs_mode": model.obs_mode}
+    if model.obs_mode == "pixels":
+        env["image_size"] = model.image_size
+    task = getattr(model, "task", None)
+    if task:
+        env["task"] = task
+    return env
+
+
+def _default_kind(model: Any | None) -> str:
+    if model is None:
+        return "mpc"
+    return "hierarchical" if model.levels >= 2 else "flat"
+
+
+def spec_from_args(args: argparse.Namespace, model: Any | None) -> EvalSpec:
+    """The EvalSpec of the config file (if any), the checkpoint's env defaults, then the flags."""
+    data: dict[str, Any] = yaml.safe_load(args.config.read_text()) if args.config else {}
+    env = {**(_model_defaults(model) if model is not None else {"obs_mode": "state"}), **data.get("env", {})}
+    for flag, field in [("task", "task"), ("obs_mode", "obs_mode"), ("image_size", "image_size"),
+                        ("episode_steps", "episode_steps")]:
+        if getattr(args, flag) is not None:
+            env[field] = getattr(args, flag)
+    if "task" not in env:
+        raise ValueError("env.task: give --task (reach or push); the checkpoint does not name one")
+    planner = dict(data.get("planner", {}))
+    planner["kind"] = args.planner or planner.get("kind") or _default_kind(model)
+    if planner["kind"] in LEARNED_KINDS and model is None:
+        raise ValueError(f"planner.kind={planner['kind']!r} plans with a world model: give --checkpoint")
+    evaluation = dict(data.get("evaluation", {}))
+    for flag in ("episodes", "media_episodes"):
+        if getattr(args, flag) is not None:
+            evaluation[flag] = getattr(args, flag)
+    return EvalSpec.model_validate({**data, "env": env, "planner": planner, "evaluation": evaluation})
+
+
+NOT_AVERAGED = {"seed", "episodes", "reads_state", "upper_bound"}  # settings and flags, not measurements
+
+
+def _numeric(result: dict[str, Any]) -> dict[str, float]:
+    return {k: float(v) for k, v in result.items() if isinstance(v, (int, float)) and k not in NOT_AVERAGED}
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        model = load_checkpoint(args.checkpoint, "cpu") if args.checkpoint is not None else None
+        spec = spec_from_args(args, model)
+        if model is not None:
+            model = model.to(checkpoint_device(spec.planner.device))
+    except (ValueError, ValidationError, OSError, yaml.YAMLError) as err:
+        print(f"hjepa evaluate: {err}", file=sys.stderr)
+        return 2
+    seeds = args.seeds if args.seeds is not None else [spec.seed]
+    reads = "reads simulator state" if spec.planner.reads_state else "observations only"
+    print(f"evaluating planner={spec.planner.kind} ({reads}) on {spec.env.task} [{spec.env.obs_mode}], "
+          f"{spec.evaluation.episodes} episodes x seeds {seeds}", flush=True)
+    per_seed: dict[int, dict[str, float]] = {}
+    last: dict[str, Any] = {}
+    for seed in seeds:
+        logger = JsonlLogger(args.log) if args.log else None
+        media = args.media_dir / f"seed_{seed}" if args.media_dir else None
+        try:
+            seed_spec = EvalSpec.model_validate({**spec.model_dump(), "seed": seed})
+            last = evaluate_model(seed_spec, model, logger, media)
+        except (ValueError, ValidationError) as err:
+            print(f"hjepa evaluate: {err}", file=sys.stderr)
+            return 2
+        per_seed[seed] = _numeric(last)
+        print(f"seed {seed}: success {last['success_rate']:.2f} (ever {last['ever_success_rate']:.2f}), "
+              f"final distance {last['final_distance_mean']:.3f} m, {last['plan_ms_per_action']:.1f} ms/action", flush=True)
+    summary: dict[str, Any] = {"planner": spec.planner.kind, "task": spec.env.task, "reads_state": spec.planner.reads_state,
+                               "upper_bound": bool(last.get("upper_bound")), "episodes_per_seed": spec.evaluation.episodes}
+    if model is not None:
+        summary["checkpoint"] = str(args.checkpoint)
+    summary.update(aggregate_seeds(per_seed))
+    for key in ("success_rate", "ever_success_rate", "final_distance_mean", "plan_ms_per_action", "plan_diversity"):
+        if f"{key}_mean" in summary:
+            print(f"{key:>24}: {summary[f'{key}_mean']:.4f} ± {summary[f'{key}_std']:.4f} (σ over {len(seeds)} seeds)")
+    print(json.dumps(summary, sort_keys=True))
+    return 0

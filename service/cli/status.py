@@ -1,0 +1,58 @@
+"""`hjepa status SWEEP`: progress bars of a sweep's runs and of each stage's jobs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from service.client import ApiError, Client
+
+BAR_WIDTH = 30
+RUN_ORDER = ("succeeded", "running", "queued", "failed", "cancelled")
+JOB_ORDER = ("succeeded", "running", "leased", "queued", "blocked", "failed", "upstream_failed", "cancelled")
+STAGES = ("collect", "train", "evaluate")
+FINAL_RUNS = {"succeeded", "failed", "cancelled"}
+
+
+def bar(done: int, total: int, width: int = BAR_WIDTH) -> str:
+    filled = round(width * done / total) if total else 0
+    return "[" + "#" * filled + "." * (width - filled) + "]"
+
+
+def line(label: str, counts: dict[str, int], order: tuple[str, ...]) -> str:
+    total = sum(counts.values())
+    done = counts.get("succeeded", 0)
+    rest = ", ".join(f"{counts[s]} {s}" for s in order if counts.get(s) and s != "succeeded")
+    return f"{label:<9}{bar(done, total)} {done:>5}/{total:<5} done" + (f"  ({rest})" if rest else "")
+
+
+def render(sweep: dict) -> str:
+    lines = [f"sweep {sweep['id']} {sweep['name']!r} by {sweep['owner']}"
+             + (" (cancelled)" if sweep.get("cancelled_at") else ""),
+             line("runs", sweep["runs"], RUN_ORDER)]
+    lines += [line(stage, sweep["jobs"][stage], JOB_ORDER) for stage in STAGES if stage in sweep["jobs"]]
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sweep", type=int, help="sweep id")
+    parser.add_argument("--watch", type=float, metavar="SECONDS", help="refresh every SECONDS until every run ends")
+    parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
+
+
+def run(args: argparse.Namespace, client: Client | None = None) -> int:
+    client = client or Client.from_settings(api_url=args.api_url)
+    try:
+        while True:
+            sweep = client.sweep(args.sweep)
+            print(render(sweep), flush=True)
+            if not args.watch or set(sweep["runs"]) <= FINAL_RUNS:
+                return 0
+            time.sleep(args.watch)
+            print()
+    except ApiError as error:
+        print(f"hjepa status: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130

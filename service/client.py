@@ -1,0 +1,118 @@
+"""A small HTTP client of the REST API, used by the `hjepa` CLI (and handy in notebooks).
+
+    client = Client.from_settings()          # HJEPA_API_URL, HJEPA_TOKEN
+    created = client.submit_sweep(Path("sweep.yaml").read_text())
+    client.sweep(created["sweep_id"])["runs"]
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import httpx
+
+from service.settings import Settings
+
+DEFAULT_TIMEOUT_S = 60.0
+CONTENT_TYPES = {"yaml": "application/yaml", "json": "application/json"}
+
+
+class ApiError(Exception):
+    """The API refused a request; the message lists every problem it named."""
+
+    def __init__(self, status: int, detail: Any):
+        self.status = status
+        self.detail = detail
+        super().__init__(f"HTTP {status}: {format_detail(detail)}")
+
+
+def format_detail(detail: Any) -> str:
+    if isinstance(detail, list):
+        return "; ".join(f"{'.'.join(map(str, d.get('loc', [])))}: {d.get('msg')}" for d in detail)
+    return str(detail)
+
+
+class Client:
+    def __init__(self, base_url: str, token: str | None = None, http: httpx.Client | None = None,
+                 timeout: float = DEFAULT_TIMEOUT_S):
+        self.http = http or httpx.Client(base_url=base_url, timeout=timeout)
+        self.headers = {"Authorization": f"Bearer {token}"} if token else {}
+
+    @classmethod
+    def from_settings(cls, settings: Settings | None = None, api_url: str | None = None) -> Client:
+        settings = settings or Settings()
+        token = settings.token.get_secret_value() if settings.token else None
+        return cls(api_url or settings.api_url, token)
+
+    def request(self, method: str, path: str, **kwargs: Any) -> Any:
+        headers = {**self.headers, **kwargs.pop("headers", {})}
+        try:
+            response = self.http.request(method, path, headers=headers, **kwargs)
+        except httpx.TransportError as error:
+            raise ApiError(0, f"cannot reach the API at {self.http.base_url}: {error}") from None
+        if response.status_code >= 400:
+            try:
+                detail = response.json().get("detail", response.text)
+            except ValueError:
+                detail = response.text
+            raise ApiError(response.status_code, detail)
+        if response.status_code == 204:
+            return None
+        if response.headers.get("content-type", "").startswith("application/json"):
+            return response.json()
+        return response.text
+
+    # -- sweeps ---------------------------------------------------------------------------------
+    def submit_sweep(self, text: str, fmt: str = "yaml", idempotency_key: str | None = None) -> dict[str, Any]:
+        headers = {"content-type": CONTENT_TYPES[fmt]}
+        if idempotency_key:
+            headers["Idempotency-Key"] = idempotency_key
+        return self.request("POST", "/sweeps", content=text.encode(), headers=headers)
+
+    def sweep(self, sweep_id: int) -> dict[str, Any]:
+        return self.request("GET", f"/sweeps/{sweep_id}")
+
+    def sweeps(self, owner: str | None = None, limit: int = 50, offset: int = 0) -> dict[str, Any]:
+        return self.request("GET", "/sweeps", params=_params(owner=owner, limit=limit, offset=offset))
+
+    def cancel(self, kind: str, ident: int) -> dict[str, Any]:
+        return self.request("POST", f"/{kind}s/{ident}/cancel")
+
+    def retry(self, kind: str, ident: int) -> dict[str, Any]:
+        return self.request("POST", f"/sweeps/{ident}/retry-failed" if kind == "sweep" else f"/runs/{ident}/retry")
+
+    # -- runs and jobs --------------------------------------------------------------------------
+    def runs(self, **filters: Any) -> dict[str, Any]:
+        return self.request("GET", "/runs", params=_params(**filters))
+
+    def run(self, run_id: int) -> dict[str, Any]:
+        return self.request("GET", f"/runs/{run_id}")
+
+    def job(self, job_id: int) -> dict[str, Any]:
+        return self.request("GET", f"/jobs/{job_id}")
+
+    def job_log(self, job_id: int) -> str:
+        return self.request("GET", f"/jobs/{job_id}/log")
+
+    # -- members and tokens ---------------------------------------------------------------------
+    def me(self) -> dict[str, Any]:
+        return self.request("GET", "/users/me")
+
+    def users(self, name: str | None = None) -> list[dict[str, Any]]:
+        return self.request("GET", "/users", params=_params(name=name))
+
+    def create_user(self, name: str, admin: bool = False) -> dict[str, Any]:
+        return self.request("POST", "/users", json={"name": name, "is_admin": admin})
+
+    def create_token(self, user_id: int, label: str = "") -> dict[str, Any]:
+        return self.request("POST", f"/users/{user_id}/tokens", json={"label": label})
+
+    def tokens(self, user_id: int) -> list[dict[str, Any]]:
+        return self.request("GET", f"/users/{user_id}/tokens")
+
+    def revoke_token(self, token_id: int) -> None:
+        self.request("DELETE", f"/tokens/{token_id}")
+
+
+def _params(**values: Any) -> dict[str, Any]:
+    return {k: v for k, v in values.items() if v is not None and v != []}

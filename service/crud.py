@@ -1,0 +1,191 @@
+"""Read-side queries of the API: listing and filtering runs, progress counts, job details."""
+
+from __future__ import annotations
+
+import json
+import re
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.dialects import postgresql
+from sqlalchemy.orm import Session, aliased
+
+from hjepa_core.configs.experiment import field_path_error
+from service.models import Artifact, ExperimentSpecRecord, Job, Metric, Run, RunJob, Sweep, User, job_dependencies
+from service.states import JobStatus, RunStatus, Stage
+
+METRIC_FILTER = re.compile(r"^(?P<key>[A-Za-z0-9_./:-]+)(?P<op>>=|<=|==|!=|=|>|<)(?P<value>.+)$")
+OPERATORS = {">=": "__ge__", "<=": "__le__", "==": "__eq__", "=": "__eq__", "!=": "__ne__", ">": "__gt__",
+             "<": "__lt__"}
+
+
+class FilterError(ValueError):
+    """A bad query filter; `loc` names the query parameter."""
+
+    def __init__(self, param: str, message: str):
+        super().__init__(f"{param}: {message}")
+        self.loc = ("query", param)
+
+
+@dataclass
+class RunFilters:
+    sweep_id: int | None = None
+    status: RunStatus | None = None
+    owner: str | None = None
+    spec: Sequence[str] = ()  # "model.preset=nano"
+    metric: Sequence[str] = ()  # "success_rate>=0.5"
+
+
+def _spec_filter(expression: str) -> tuple[str, bool | float | str]:
+    path, sep, raw = expression.partition("=")
+    if not sep or not path:
+        raise FilterError("spec", f"expected PATH=VALUE, got {expression!r}")
+    problem = field_path_error(path)
+    if problem:
+        raise FilterError("spec", f"{path}: {problem}")
+    try:
+        value = json.loads(raw, parse_constant=lambda name: name)  # NaN and Infinity stay strings
+    except ValueError:
+        value = raw  # a bare word is a string
+    if not isinstance(value, bool | int | float | str):
+        raise FilterError("spec", f"{path}: compare with a number, a boolean or a string, got {raw!r}")
+    return path, value
+
+
+def _spec_condition(expression: str, dialect: str) -> sa.ColumnElement[bool]:
+    path, value = _spec_filter(expression)
+    if dialect == "postgresql":
+        # JSONB containment (served by the GIN index): for a scalar at a path it is equality
+        nested: Any = value
+        for part in reversed(path.split(".")):
+            nested = {part: nested}
+        return sa.type_coerce(ExperimentSpecRecord.spec, postgresql.JSONB).contains(nested)
+    field = ExperimentSpecRecord.spec[tuple(path.split("."))]
+    if isinstance(value, bool):
+        return field.as_boolean() == value
+    if isinstance(value, int | float):
+        return field.as_float() == float(value)
+    return field.as_string() == value
+
+
+def _metric_condition(expression: str) -> sa.ColumnElement[bool]:
+    """Runs whose latest value (highest step) of the metric passes the threshold."""
+    match = METRIC_FILTER.match(expression)
+    if not match:
+        raise FilterError("metric", f"expected KEY OP NUMBER (op one of >= <= > < = !=), got {expression!r}")
+    try:
+        threshold = float(match["value"])
+    except ValueError:
+        raise FilterError("metric", f"{match['value']!r} is not a number") from None
+    later = aliased(Metric)
+    newer = sa.select(later.id).where(later.run_id == Metric.run_id, later.key == Metric.key, later.step > Metric.step)
+    passing = sa.select(Metric.run_id).where(Metric.key == match["key"], ~sa.exists(newer),
+                                             getattr(Metric.value, OPERATORS[match["op"]])(threshold))
+    return Run.id.in_(passing)
+
+
+def run_conditions(session: Session, filters: RunFilters) -> list[sa.ColumnElement[bool]]:
+    conditions: list[sa.ColumnElement[bool]] = []
+    if filters.sweep_id is not None:
+        conditions.append(Run.sweep_id == filters.sweep_id)
+    if filters.status is not None:
+        conditions.append(Run.status == filters.status)
+    if filters.owner is not None:
+        conditions.append(Run.owner_id == sa.select(User.id).where(User.name == filters.owner).scalar_subquery())
+    if filters.spec:  # specs are stored once per hash: find the matching few first, then their runs
+        dialect = session.get_bind().dialect.name
+        matching = sa.select(ExperimentSpecRecord.spec_hash).where(*(_spec_condition(e, dialect) for e in filters.spec))
+        conditions.append(Run.spec_hash.in_(list(session.scalars(matching))))
+    conditions += [_metric_condition(e) for e in filters.metric]
+    return conditions
+
+
+def list_runs(session: Session, filters: RunFilters, limit: int, offset: int) -> tuple[list[dict[str, Any]], int]:
+    conditions = run_conditions(session, filters)
+    total = session.scalar(sa.select(sa.func.count()).select_from(Run).where(*conditions)) or 0
+    rows = session.execute(sa.select(Run, User.name).join(User, User.id == Run.owner_id).where(*conditions)
+                           .order_by(Run.id).limit(limit).offset(offset)).all()
+    metrics = latest_metrics(session, [run.id for run, _ in rows])
+    return [run_dict(run, owner, metrics.get(run.id, {})) for run, owner in rows], total
+
+
+def run_dict(run: Run, owner: str, metrics: dict[str, float]) -> dict[str, Any]:
+    return {"id": run.id, "sweep_id": run.sweep_id, "owner": owner, "cell": run.cell, "seed": run.seed,
+            "status": run.status, "params": run.params, "spec_hash": run.spec_hash,
+            "mlflow_run_id": run.mlflow_run_id, "created_at": run.created_at, "updated_at": run.updated_at,
+            "metrics": metrics}
+
+
+def latest_metrics(session: Session, run_ids: Sequence[int]) -> dict[int, dict[str, float]]:
+    """Each run's metrics at their last step."""
+    if not run_ids:
+        return {}
+    last = (sa.select(Metric.run_id, Metric.key, sa.func.max(Metric.step).label("step"))
+            .where(Metric.run_id.in_(run_ids)).group_by(Metric.run_id, Metric.key).subquery())
+    rows = session.execute(sa.select(Metric.run_id, Metric.key, Metric.value).join(
+        last, sa.and_(Metric.run_id == last.c.run_id, Metric.key == last.c.key, Metric.step == last.c.step)))
+    out: dict[int, dict[str, float]] = defaultdict(dict)
+    for run_id, key, value in rows:
+        out[run_id][key] = value
+    return out
+
+
+def run_counts(session: Session, sweep_ids: Sequence[int]) -> dict[int, dict[RunStatus, int]]:
+    counts: dict[int, dict[RunStatus, int]] = {s: {} for s in sweep_ids}
+    if sweep_ids:
+        for sweep_id, status, n in session.execute(
+                sa.select(Run.sweep_id, Run.status, sa.func.count()).where(Run.sweep_id.in_(sweep_ids))
+                .group_by(Run.sweep_id, Run.status)):
+            counts[sweep_id][status] = n
+    return counts
+
+
+def job_counts(session: Session, sweep_id: int) -> dict[Stage, dict[JobStatus, int]]:
+    """Progress per stage: each distinct job of the sweep's runs counted once."""
+    jobs = sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id == sweep_id).distinct()
+    counts: dict[Stage, dict[JobStatus, int]] = {}
+    for stage, status, n in session.execute(sa.select(Job.stage, Job.status, sa.func.count())
+                                            .where(Job.id.in_(jobs)).group_by(Job.stage, Job.status)):
+        counts.setdefault(stage, {})[status] = n
+    return counts
+
+
+def sweep_dict(sweep: Sweep, owner: str, runs: dict[RunStatus, int]) -> dict[str, Any]:
+    return {"id": sweep.id, "name": sweep.name, "owner": owner, "priority": sweep.priority,
+            "created_at": sweep.created_at, "cancelled_at": sweep.cancelled_at, "runs": runs}
+
+
+def list_sweeps(session: Session, owner: str | None, limit: int, offset: int) -> tuple[list[dict[str, Any]], int]:
+    conditions = [User.name == owner] if owner else []
+    base = sa.select(Sweep, User.name).join(User, User.id == Sweep.owner_id).where(*conditions)
+    total = session.scalar(sa.select(sa.func.count()).select_from(base.subquery())) or 0
+    rows = session.execute(base.order_by(Sweep.id.desc()).limit(limit).offset(offset)).all()
+    counts = run_counts(session, [s.id for s, _ in rows])
+    return [sweep_dict(s, name, counts[s.id]) for s, name in rows], total
+
+
+def job_conditions(stage: Stage | None, status: JobStatus | None, sweep_id: int | None,
+                   run_id: int | None) -> list[sa.ColumnElement[bool]]:
+    conditions: list[sa.ColumnElement[bool]] = []
+    if stage is not None:
+        conditions.append(Job.stage == stage)
+    if status is not None:
+        conditions.append(Job.status == status)
+    if run_id is not None:
+        conditions.append(Job.id.in_(sa.select(RunJob.job_id).where(RunJob.run_id == run_id)))
+    if sweep_id is not None:
+        conditions.append(Job.id.in_(sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id)
+                                     .where(Run.sweep_id == sweep_id)))
+    return conditions
+
+
+def job_detail(session: Session, job: Job) -> dict[str, Any]:
+    depends_on = session.scalars(sa.select(job_dependencies.c.depends_on_id)
+                                 .where(job_dependencies.c.job_id == job.id)).all()
+    run_ids = session.scalars(sa.select(RunJob.run_id).where(RunJob.job_id == job.id).order_by(RunJob.run_id)).all()
+    artifacts = session.scalars(sa.select(Artifact).where(Artifact.job_id == job.id).order_by(Artifact.id)).all()
+    return {**{c.key: getattr(job, c.key) for c in Job.__table__.columns}, "depends_on": list(depends_on),
+            "run_ids": list(run_ids), "artifacts": artifacts}

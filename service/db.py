@@ -1,0 +1,141 @@
+"""Engine and sessions. PostgreSQL for a team; SQLite (WAL, busy timeout) embedded.
+
+SQLite allows one writer at a time. Every write transaction therefore starts with
+`BEGIN IMMEDIATE`, taking the write lock up front (waiting up to the busy timeout) so a
+read-then-update can never fail half way with "database is locked". Reads start a plain
+deferred `BEGIN` and run beside the writer thanks to WAL. On PostgreSQL both are ordinary
+transactions and the queue relies on `FOR UPDATE SKIP LOCKED` instead.
+
+Tables are created only by the Alembic migrations (`upgrade(url)`), never by `create_all`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import sqlalchemy as sa
+from sqlalchemy import event
+from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+WRITE_OPTION = "hjepa_write"  # execution option that marks a connection as a writer
+POOL_SIZE = 10
+
+
+def is_sqlite(url: str) -> bool:
+    return make_url(url).get_backend_name() == "sqlite"
+
+
+def make_engine(url: str, **kwargs) -> Engine:
+    if not is_sqlite(url):
+        return sa.create_engine(url, pool_pre_ping=True, pool_size=POOL_SIZE, max_overflow=2 * POOL_SIZE, **kwargs)
+    database = make_url(url).database
+    if database and database != ":memory:":
+        Path(database).parent.mkdir(parents=True, exist_ok=True)
+    engine = sa.create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, **kwargs)
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection, _record):
+        dbapi_connection.isolation_level = None  # we emit BEGIN ourselves (below)
+        cursor = dbapi_connection.cursor()
+        cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute("PRAGMA synchronous=NORMAL")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection):
+        writer = connection.get_execution_options().get(WRITE_OPTION, False)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if writer else "BEGIN")
+
+    return engine
+
+
+class Database:
+    """One engine, two session factories: `read()` and `write()` (see the module docstring)."""
+
+    def __init__(self, url: str, **engine_kwargs):
+        self.url = url
+        self.engine = make_engine(url, **engine_kwargs)
+        self.is_sqlite = is_sqlite(url)
+        self._read = sessionmaker(self.engine, expire_on_commit=False)
+        self._write = sessionmaker(self.engine.execution_options(**{WRITE_OPTION: True}), expire_on_commit=False)
+
+    def session(self, write: bool = False) -> Session:
+        return (self._write if write else self._read)()
+
+    @contextmanager
+    def write(self) -> Iterator[Session]:
+        """A write transaction: committed on success, rolled back on any error."""
+        with self._write.begin() as session:
+            yield session
+
+    @contextmanager
+    def read(self) -> Iterator[Session]:
+        with self._read() as session:
+            yield session
+
+    def dispose(self) -> None:
+        self.engine.dispose()
+
+
+# Indexes Alembic's autogenerate cannot compare on SQLite: SQLite does not report an index's
+# column order (DESC) back, and the GIN index exists on PostgreSQL only.
+SQLITE_UNCOMPARED_INDEXES = frozenset({"ix_jobs_claim", "ix_experiment_specs_spec"})
+
+
+def autogenerate_filter(dialect: str):
+    """`include_object` for Alembic's autogenerate / compare_metadata on `dialect`."""
+    def include(obj, name, type_, reflected, compare_to) -> bool:
+        return not (dialect == "sqlite" and type_ == "index" and name in SQLITE_UNCOMPARED_INDEXES)
+    return include
+
+
+def migrations_dir() -> Path:
+    """The folder of the `migrations` package (a plain or a namespace package alike)."""
+    import migrations
+
+    for entry in migrations.__path__:
+        if (Path(entry) / "env.py").is_file():
+            return Path(entry)
+    raise RuntimeError("the migrations package (migrations/env.py) is not installed")
+
+
+def alembic_config(url: str):
+    """An Alembic config for `url` that needs no alembic.ini (works from an installed package)."""
+    from alembic.config import Config
+
+    config = Config()
+    config.set_main_option("script_location", str(migrations_dir()))
+    config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return config
+
+
+def upgrade(url: str, revision: str = "head") -> None:
+    """`alembic upgrade head` on `url`: the only way tables are created."""
+    from alembic import command
+
+    command.upgrade(alembic_config(url), revision)
+
+
+def downgrade(url: str, revision: str = "base") -> None:
+    from alembic import command
+
+    command.downgrade(alembic_config(url), revision)
+
+
+def current_revision(engine: Engine) -> str | None:
+    from alembic.runtime.migration import MigrationContext
+
+    with engine.connect() as connection:
+        return MigrationContext.configure(connection).get_current_revision()
+
+
+def head_revision(url: str) -> str | None:
+    from alembic.script import ScriptDirectory
+
+    return ScriptDirectory.from_config(alembic_config(url)).get_current_head()

@@ -1,0 +1,332 @@
+"""The durable job queue that a scheduler drives in-process (issue 6's Ray scheduler).
+
+    queue = JobQueue(db, settings)
+    for job in queue.claim("worker-1", n=4, resources={"num_cpus": 8, "num_gpus": 1}):
+        ...start the stage; call queue.heartbeat(job.id, "worker-1") every lease/3 seconds...
+        queue.complete(job.id, result, artifacts)    # or queue.fail(job.id, error, retryable)
+    queue.requeue_expired()                           # periodically: lost workers' jobs go back
+
+Delivery is at least once: a job whose lease is not renewed returns to the queue, so stage
+functions must be idempotent (they are: outputs are written temp-then-rename).
+
+Claiming on PostgreSQL uses `SELECT ... FOR UPDATE SKIP LOCKED`, so concurrent claimers never
+wait on or receive the same job; on SQLite the write transaction (`BEGIN IMMEDIATE`) makes the
+claim a single-writer critical section. Order of service (fair share): the owner with the
+fewest leased/running jobs first, then priority (higher first), then age.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session, aliased
+
+from service import graph
+from service.db import Database
+from service.models import Artifact, Job, Metric, Run, RunJob, User, job_dependencies, utcnow
+from service.settings import Settings
+from service.states import JOB_ACTIVE, JobStatus, Stage
+
+RESOURCE_FIELDS = ("num_cpus", "num_gpus", "memory_mb")
+LOG_TAIL_CHARS = 20_000  # the job's stored log tail keeps only the last this many characters
+TRANSIENT_PGCODES = {"40P01", "40001"}  # deadlock detected, serialization failure: safe to retry
+TRANSIENT_RETRIES = 3
+# What the fair-share choice needs of each candidate (not the payload)
+CANDIDATE_COLUMNS = (Job.id, Job.owner_id, Job.priority, Job.created_at, Job.num_cpus, Job.num_gpus, Job.memory_mb)
+
+
+@dataclass(frozen=True)
+class ArtifactRecord:
+    """A stage output the worker wrote (atomically) to the artifact store."""
+
+    name: str
+    kind: str
+    uri: str
+    checksum: str
+    size_bytes: int
+
+
+@dataclass(frozen=True)
+class ClaimedJob:
+    """What a worker needs to run one leased job."""
+
+    id: int
+    key: str
+    stage: Stage
+    payload: dict[str, Any]
+    resources: dict[str, float]
+    attempt: int
+    max_attempts: int
+    priority: int
+    owner_id: int
+    worker_id: str
+    lease_expires_at: datetime
+    upstream: dict[str, dict[str, Any]]  # stage -> {"job_id", "key", "result", "artifacts": [...]}
+    run_ids: tuple[int, ...]  # every run that needs this job (log its metrics to each)
+
+
+def backoff_seconds(attempt: int, base: float, cap: float) -> float:
+    """Delay before retrying after attempt `attempt` (1-based): base * 2**(attempt - 1), capped."""
+    return min(cap, base * 2 ** max(0, attempt - 1))
+
+
+def fair_share_order(candidates: Mapping[int, Sequence[Job]], active: Mapping[int, int], n: int,
+                     capacity: Mapping[str, float] | None = None) -> list[Job]:
+    """Pick up to `n` jobs: each pick goes to the owner with the fewest active jobs (counting the
+    picks so far), ties broken by the job's priority (higher first) then age. Each owner's
+    candidates are already in priority/age order. With `capacity`, picks must fit what is left."""
+    left = dict(capacity) if capacity else None
+    queues = {owner: list(jobs) for owner, jobs in candidates.items() if jobs}
+    heap = [(active.get(o, 0), -jobs[0].priority, jobs[0].created_at, jobs[0].id, o) for o, jobs in queues.items()]
+    heapq.heapify(heap)
+    picked: list[Job] = []
+    while heap and len(picked) < n:
+        count, _, _, _, owner = heapq.heappop(heap)
+        jobs = queues[owner]
+        index = next((i for i, job in enumerate(jobs) if left is None or _fits(job, left)), None)
+        if index is None:
+            continue  # nothing of this owner fits what is left
+        job = jobs.pop(index)
+        picked.append(job)
+        if left is not None:
+            for name in RESOURCE_FIELDS:
+                if name in left:
+                    left[name] -= getattr(job, name)
+        if jobs:
+            heapq.heappush(heap, (count + 1, -jobs[0].priority, jobs[0].created_at, jobs[0].id, owner))
+    return picked
+
+
+def _fits(job: Job, left: Mapping[str, float]) -> bool:
+    return all(getattr(job, name) <= left[name] for name in RESOURCE_FIELDS if name in left)
+
+
+def _is_transient(error: OperationalError) -> bool:
+    return getattr(error.orig, "sqlstate", None) in TRANSIENT_PGCODES
+
+
+class JobQueue:
+    """Worker-facing queue operations; each call is one write transaction."""
+
+    def __init__(self, db: Database, settings: Settings | None = None, clock: Callable[[], datetime] = utcnow):
+        self.db = db
+        self.settings = settings or Settings()
+        self.clock = clock
+
+    # -- plumbing -------------------------------------------------------------------------------
+    def _run(self, work: Callable[[Session], Any]) -> Any:
+        """Run `work` in a write transaction, retried if PostgreSQL aborted it as a deadlock
+        victim (rare: locks are taken jobs first, then runs, each in id order)."""
+        for attempt in range(TRANSIENT_RETRIES):
+            try:
+                with self.db.write() as session:
+                    return work(session)
+            except OperationalError as error:
+                if not _is_transient(error) or attempt == TRANSIENT_RETRIES - 1:
+                    raise
+                time.sleep(0.01 * 2**attempt)
+        raise AssertionError("unreachable")
+
+    # -- claiming -------------------------------------------------------------------------------
+    def claim(self, worker_id: str, n: int = 1, lease_s: float | None = None,
+              resources: Mapping[str, float] | None = None) -> list[ClaimedJob]:
+        """Lease up to `n` ready jobs to `worker_id`. `resources` (num_cpus, num_gpus, memory_mb)
+        is what the worker has free: only jobs that fit are claimed, and together they fit."""
+        if n < 1:
+            return []
+        unknown = set(resources or {}) - set(RESOURCE_FIELDS)
+        if unknown:
+            raise ValueError(f"resources: unknown keys {sorted(unknown)}; expected {list(RESOURCE_FIELDS)}")
+        lease = timedelta(seconds=lease_s or self.settings.lease_seconds)
+        return self._run(lambda session: self._claim(session, worker_id, n, lease, resources))
+
+    def _claim(self, session: Session, worker_id: str, n: int, lease: timedelta,
+               resources: Mapping[str, float] | None) -> list[ClaimedJob]:
+        now = self.clock()
+        ready = [Job.status == JobStatus.queued, sa.or_(Job.not_before.is_(None), Job.not_before <= now)]
+        ready += [getattr(Job, name) <= value for name, value in (resources or {}).items()]
+        # Members with ready work and how many jobs each has leased or running: one index probe
+        # per member (few), not a scan of every queued job (many).
+        busy = aliased(Job)
+        active_count = (sa.select(sa.func.count()).select_from(busy)
+                        .where(busy.owner_id == User.id, busy.status.in_(JOB_ACTIVE)).scalar_subquery())
+        active = dict(session.execute(sa.select(User.id, active_count)
+                                      .where(sa.exists().where(*ready, Job.owner_id == User.id))).all())
+        if not active:
+            return []
+        # Lock each owner's first n ready jobs (skipping those other claimers hold), then pick.
+        candidates = {
+            owner: session.execute(sa.select(*CANDIDATE_COLUMNS).where(*ready, Job.owner_id == owner)
+                                   .order_by(Job.priority.desc(), Job.created_at, Job.id)
+                                   .limit(n).with_for_update(skip_locked=True)).all()
+            for owner in active
+        }
+        picked = [job.id for job in fair_share_order(candidates, active, n, resources)]
+        if not picked:
+            return []
+        leased = session.scalars(
+            sa.update(Job).where(Job.id.in_(picked))
+            .values(status=JobStatus.leased, attempts=Job.attempts + 1, worker_id=worker_id,
+                    lease_expires_at=now + lease, heartbeat_at=now, started_at=now, not_before=None, updated_at=now)
+            .returning(Job).execution_options(synchronize_session=False)).all()
+        graph.start_runs(session, picked, now)
+        return self._tickets(session, sorted(leased, key=lambda job: picked.index(job.id)))
+
+    def _tickets(self, session: Session, jobs: list[Job]) -> list[ClaimedJob]:
+        """What workers need besides the payload: upstream results and artifacts, the runs served."""
+        ids = [job.id for job in jobs]
+        run_ids: dict[int, list[int]] = {i: [] for i in ids}
+        for job_id, run_id in session.execute(sa.select(RunJob.job_id, RunJob.run_id).where(RunJob.job_id.in_(ids))
+                                              .order_by(RunJob.run_id)):
+            run_ids[job_id].append(run_id)
+        deps = session.execute(sa.select(job_dependencies.c.job_id, Job.id, Job.key, Job.stage, Job.result)
+                               .join(Job, Job.id == job_dependencies.c.depends_on_id)
+                               .where(job_dependencies.c.job_id.in_(ids))).all()
+        artifacts: dict[int, list[dict[str, Any]]] = {dep.id: [] for dep in deps}
+        if deps:
+            for a in session.execute(sa.select(Artifact.job_id, Artifact.name, Artifact.kind, Artifact.uri,
+                                               Artifact.checksum, Artifact.size_bytes)
+                                     .where(Artifact.job_id.in_(list(artifacts))).order_by(Artifact.id)):
+                artifacts[a.job_id].append({"name": a.name, "kind": a.kind, "uri": a.uri, "checksum": a.checksum,
+                                            "size_bytes": a.size_bytes})
+        upstream: dict[int, dict[str, dict[str, Any]]] = {i: {} for i in ids}
+        for dep in deps:
+            upstream[dep.job_id][dep.stage.value] = {"job_id": dep.id, "key": dep.key, "result": dep.result or {},
+                                                     "artifacts": artifacts[dep.id]}
+        return [ClaimedJob(id=job.id, key=job.key, stage=job.stage, payload=job.payload, resources=job.resources,
+                           attempt=job.attempts, max_attempts=job.max_attempts, priority=job.priority,
+                           owner_id=job.owner_id, worker_id=job.worker_id or "",
+                           lease_expires_at=job.lease_expires_at, upstream=upstream[job.id],
+                           run_ids=tuple(run_ids[job.id]))
+                for job in jobs]
+
+    # -- while running --------------------------------------------------------------------------
+    def heartbeat(self, job_id: int, worker_id: str, lease_s: float | None = None, log_tail: str | None = None) -> bool:
+        """Renew the lease (and mark the job running). False: the job is no longer this worker's
+        (cancelled, or its lease expired and it went back to the queue): stop working on it."""
+        def work(session: Session) -> bool:
+            now = self.clock()
+            values: dict[str, Any] = {"status": JobStatus.running, "heartbeat_at": now, "updated_at": now,
+                                      "lease_expires_at": now + timedelta(seconds=lease_s or self.settings.lease_seconds)}
+            if log_tail is not None:
+                values["log_tail"] = log_tail[-LOG_TAIL_CHARS:]
+            result = session.execute(sa.update(Job).where(Job.id == job_id, Job.worker_id == worker_id,
+                                                          Job.status.in_(JOB_ACTIVE)).values(**values))
+            return result.rowcount == 1
+        return self._run(work)
+
+    def _owned(self, session: Session, job_id: int, worker_id: str | None) -> Job | None:
+        query = sa.select(Job).where(Job.id == job_id, Job.status.in_(JOB_ACTIVE))
+        if worker_id is not None:
+            query = query.where(Job.worker_id == worker_id)
+        return session.scalar(query.with_for_update())
+
+    # -- outcomes -------------------------------------------------------------------------------
+    def complete(self, job_id: int, result: Mapping[str, Any], artifacts: Sequence[ArtifactRecord] = (),
+                 worker_id: str | None = None, log_tail: str | None = None) -> bool:
+        """Record success, its artifacts and `result["metrics"]` ({name: number}, stored for every
+        run that needs the job), then release the dependants. False if the job was not active
+        (cancelled, or re-leased to another worker after its lease expired)."""
+        def work(session: Session) -> bool:
+            job = self._owned(session, job_id, worker_id)
+            if job is None:
+                return False
+            now = self.clock()
+            job.status = JobStatus.succeeded
+            job.result = dict(result)
+            job.error = None
+            job.finished_at = job.updated_at = now
+            job.lease_expires_at = None
+            if log_tail is not None:
+                job.log_tail = log_tail[-LOG_TAIL_CHARS:]
+            session.add_all(Artifact(job_id=job.id, name=a.name, kind=a.kind, uri=a.uri, checksum=a.checksum,
+                                     size_bytes=a.size_bytes, created_at=now) for a in artifacts)
+            session.flush()
+            metrics = result.get("metrics") or {}
+            if metrics:
+                run_ids = session.scalars(sa.select(RunJob.run_id).where(RunJob.job_id == job.id)).all()
+                record_metrics(session, run_ids, metrics, step=int(result.get("step", 0)))
+            graph.release_dependants(session, job.id)
+            graph.refresh_runs_of_jobs(session, [job.id], now)  # a dependant's runs are among the job's
+            return True
+        return self._run(work)
+
+    def fail(self, job_id: int, error: str, retryable: bool = True, worker_id: str | None = None,
+             log_tail: str | None = None) -> JobStatus | None:
+        """Record a failure. Retryable with attempts left: back to the queue after a backoff;
+        otherwise failed for good and its dependants upstream_failed. Returns the new status
+        (None if the job was not active)."""
+        def work(session: Session) -> JobStatus | None:
+            job = self._owned(session, job_id, worker_id)
+            if job is None:
+                return None
+            now = self.clock()
+            self._settle_failure(session, job, error, retryable, now, backoff=True)
+            if log_tail is not None:
+                job.log_tail = log_tail[-LOG_TAIL_CHARS:]
+            return job.status
+        return self._run(work)
+
+    def _settle_failure(self, session: Session, job: Job, error: str, retryable: bool, now: datetime,
+                        backoff: bool) -> None:
+        job.error = error
+        job.worker_id = None
+        job.lease_expires_at = None
+        job.updated_at = now
+        if retryable and job.attempts < job.max_attempts:
+            job.status = JobStatus.queued
+            delay = backoff_seconds(job.attempts, self.settings.backoff_base_seconds, self.settings.backoff_max_seconds)
+            job.not_before = now + timedelta(seconds=delay) if backoff else None
+            session.flush()
+            graph.refresh_runs_of_jobs(session, [job.id], now)
+            return
+        job.status = JobStatus.failed
+        job.finished_at = now
+        session.flush()
+        graph.fail_dependants(session, job.id, now)
+        graph.refresh_runs_of_jobs(session, [job.id], now)
+
+    def requeue_expired(self) -> list[int]:
+        """Jobs whose lease ran out go back to the queue (their attempt counts); a job out of
+        attempts fails. Returns the ids handled."""
+        def work(session: Session) -> list[int]:
+            now = self.clock()
+            expired = session.scalars(sa.select(Job).where(Job.status.in_(JOB_ACTIVE), Job.lease_expires_at < now)
+                                      .order_by(Job.id).with_for_update(skip_locked=True)).all()
+            for job in expired:
+                self._settle_failure(session, job, f"lease expired: worker {job.worker_id!r} stopped heartbeating",
+                                     retryable=True, now=now, backoff=False)
+            return [job.id for job in expired]
+        return self._run(work)
+
+    # -- bookkeeping the scheduler does for runs -----------------------------------------------
+    def record_metrics(self, run_ids: Sequence[int], metrics: Mapping[str, float], step: int = 0) -> None:
+        self._run(lambda session: record_metrics(session, run_ids, metrics, step))
+
+    def set_mlflow_run_id(self, run_id: int, mlflow_run_id: str) -> None:
+        self._run(lambda session: session.execute(sa.update(Run).where(Run.id == run_id)
+                                                  .values(mlflow_run_id=mlflow_run_id)))
+
+
+def record_metrics(session: Session, run_ids: Sequence[int], metrics: Mapping[str, float], step: int = 0) -> None:
+    """Upsert metric values (one per run, key and step); non-numeric values are an error."""
+    rows = []
+    now = utcnow()
+    for key, value in metrics.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"metrics.{key}: expected a number, got {type(value).__name__}")
+        rows += [{"run_id": r, "key": key, "step": step, "value": float(value), "created_at": now} for r in run_ids]
+    if not rows:
+        return
+    dialect = postgresql if session.get_bind().dialect.name == "postgresql" else sqlite
+    insert = dialect.insert(Metric.__table__)
+    session.execute(insert.on_conflict_do_update(index_elements=["run_id", "key", "step"],
+                                                 set_={"value": insert.excluded.value}), rows)

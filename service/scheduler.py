@@ -1,0 +1,602 @@
+"""The scheduler: the loop that connects the job queue to Ray.
+
+    scheduler = Scheduler(db, settings)
+    scheduler.start()                  # a background thread (what `hjepa serve` and `hjepa scheduler` run)
+    scheduler.run_until_idle(600)      # or: drive it from the caller until no work is left (demo, tests)
+    scheduler.stop()
+
+Each turn of the loop:
+1. `requeue_expired()`: jobs of schedulers that stopped heartbeating go back to the queue.
+2. Claim ready jobs up to the Ray cluster's free capacity (CPU, GPU, memory: the job's resources).
+3. Make sure every run a claimed job serves has its MLflow run (`start_tracked_run`, id stored with
+   `set_mlflow_run_id`; idempotent, so a restart finds the run instead of duplicating it). This
+   happens in a small thread pool, so a slow or unreachable MLflow never stalls the loop.
+4. Dispatch the job as Ray tasks with `ray_options(resources)`: a collection fans out over its
+   shards, then one finalize task; training and evaluation are one task each.
+5. Record outcomes: `complete` (stores the result, the artifacts and the metrics in SQL for every
+   run of the job, so they are kept even when MLflow is down; releases the dependants) or `fail`
+   (retryable unless the stage refused its input). A run that reached a final state gets its
+   MLflow run ended.
+A separate lease keeper thread heartbeats every job in flight every `lease_seconds / 3`; a job
+that is no longer ours (cancelled, or re-leased after our lease expired) has its tasks cancelled.
+
+Several schedulers may run at once (against one database and one or more Ray clusters): the
+queue's leases make each job theirs alone. Restarts: a scheduler started with the `worker_id` of
+one that died re-adopts the jobs still leased to it and dispatches them again (stages are
+idempotent: finished outputs are returned as they are, training resumes from its last checkpoint);
+under any other id, those jobs return to the queue when their leases expire.
+
+MLflow outages: a run whose MLflow run cannot be created is dispatched untracked (its metrics
+still reach SQL through the job's result); creation is retried by the run's next stage, and after
+a failure MLflow is left alone for `mlflow_retry_seconds`. Inside a stage, the workers' logger
+buffers metrics while MLflow is unreachable and catches up when it answers again.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import uuid
+from collections import defaultdict
+from collections.abc import Callable, Collection
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import ray
+import sqlalchemy as sa
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from service.db import Database
+from service.models import ExperimentSpecRecord, Job, Run, Sweep, User
+from service.queue import RESOURCE_FIELDS, ArtifactRecord, ClaimedJob, JobQueue
+from service.settings import Settings
+from service.states import JOB_ACTIVE, JOB_LIVE, RUN_FINAL, RunStatus, Stage
+from workers.ray_runtime import init_ray
+from workers.tasks import (
+    MIB,
+    ray_options,
+    run_collect_shard,
+    run_evaluate,
+    run_finalize_collect,
+    run_train,
+    shard_count,
+)
+from workers.tracking import FAIL_FAST_HTTP, finish_run, start_tracked_run
+
+log = logging.getLogger("hjepa.scheduler")
+
+SQLITE_PREFIX = "sqlite:///"
+HEARTBEATS_PER_LEASE = 3  # renew a lease this many times per lease period
+MIN_HEARTBEAT_S = 0.5
+RESOURCE_EPSILON = 1e-6  # float slack when comparing free resources with a job's request
+PREPARING_WAIT_S = 0.05  # how long one turn waits on Ray while MLflow runs are being prepared
+CLUSTER_REFRESH_S = 10.0  # how often the cluster's total resources are read again (nodes join and leave)
+# (queue resource field, Ray resource name, Ray units per queue unit)
+RAY_RESOURCES = (("num_cpus", "CPU", 1), ("num_gpus", "GPU", 1), ("memory_mb", "memory", MIB))
+LOG_TAIL_ERROR_CHARS = 4_000  # of a failure's remote traceback, kept in the job's log tail
+
+
+class SchedulerConfig(BaseSettings):
+    """Scheduler settings: environment variables prefixed `HJEPA_SCHEDULER_` (or `.env`)."""
+
+    model_config = SettingsConfigDict(env_prefix="HJEPA_SCHEDULER_", env_file=".env", extra="ignore")
+
+    enabled: bool = Field(True, description="`hjepa serve` runs a scheduler beside the API (false: API only)")
+    worker_id: str = Field("", max_length=128,
+                           description="the lease holder's name; give a restarted scheduler the same one to "
+                                       "re-adopt its jobs at once. Default: unique per process")
+    poll_seconds: float = Field(0.5, gt=0, description="how often an idle scheduler looks for new jobs")
+    max_claim: int = Field(16, ge=1, description="most jobs claimed in one turn")
+    mlflow_retry_seconds: float = Field(30.0, ge=0, description="after an MLflow failure, leave it alone this long")
+    tracking_threads: int = Field(4, ge=1, description="threads that create and end MLflow runs")
+    requeue_every_seconds: float = Field(1.0, gt=0, description="how often expired leases are returned to the queue")
+
+
+def default_worker_id() -> str:
+    return f"scheduler-{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+
+
+def absolute_uri(uri: str) -> str:
+    """A URI every Ray worker reads the same way, whatever its working directory: relative SQLite
+    paths and plain folders become absolute."""
+    if uri.startswith(SQLITE_PREFIX):
+        return SQLITE_PREFIX + Path(uri.removeprefix(SQLITE_PREFIX)).resolve().as_posix()
+    if "://" not in uri:
+        return Path(uri).resolve().as_uri()
+    return uri
+
+
+def failure(error: BaseException) -> tuple[str, bool]:
+    """What to record for a failed task, and whether retrying can help. A stage that refused its
+    input (ValueError, which includes pydantic's ValidationError) fails the same way every time;
+    crashes, lost nodes, out-of-memory kills and I/O errors may not."""
+    cause = getattr(error, "cause", None)  # a Ray task error is usually an instance of its cause too
+    retryable = not (isinstance(error, ValueError) or isinstance(cause, ValueError))
+    return f"{type(error).__name__}: {error}"[-LOG_TAIL_ERROR_CHARS:], retryable
+
+
+# ---------------------------------------------------------------------------------------------
+# MLflow runs of run rows
+
+
+class RunTracking:
+    """Creates the MLflow run of each run row once and ends it when the run is final, in a thread
+    pool. Never raises: while MLflow is unreachable, stages run untracked (see the module docstring)."""
+
+    def __init__(self, db: Database, queue: JobQueue, tracking_uri: str, config: SchedulerConfig):
+        for name, value in FAIL_FAST_HTTP.items():  # fail in seconds, not MLflow's minutes of retries
+            os.environ.setdefault(name, value)
+        self.db = db
+        self.queue = queue
+        self.tracking_uri = tracking_uri
+        self.retry_s = config.mlflow_retry_seconds
+        self.pool = ThreadPoolExecutor(config.tracking_threads, thread_name_prefix="hjepa-tracking")
+        self.known: dict[int, str] = {}  # run row id -> MLflow run id
+        self.unfinished: set[int] = set()  # final runs whose MLflow run has not been ended yet
+        self.down_until = 0.0
+        self.last_error: str | None = None
+        self._lock = threading.Lock()
+        self._run_locks: dict[int, threading.Lock] = {}
+
+    def prepare(self, run_ids: Collection[int]) -> Future:
+        """A future of the `TrackingTarget` (as a dict) of the runs that have an MLflow run, or None."""
+        return self.pool.submit(self._prepare, list(run_ids))
+
+    def _prepare(self, run_ids: list[int]) -> dict[str, Any] | None:
+        mlflow_ids = [run_id for run_id in (self._ensure(r) for r in run_ids) if run_id]
+        return {"tracking_uri": self.tracking_uri, "run_ids": mlflow_ids} if mlflow_ids else None
+
+    def _ensure(self, run_id: int) -> str | None:
+        with self._lock:
+            if run_id in self.known:
+                return self.known[run_id]
+            run_lock = self._run_locks.setdefault(run_id, threading.Lock())
+        with run_lock:  # one creator per run in this process (MLflow finds it by tag across processes)
+            if run_id in self.known:
+                return self.known[run_id]
+            with self.db.read() as session:
+                row = session.execute(
+                    sa.select(Run, ExperimentSpecRecord.spec, Sweep.name, User.name)
+                    .join(ExperimentSpecRecord, ExperimentSpecRecord.spec_hash == Run.spec_hash)
+                    .join(Sweep, Sweep.id == Run.sweep_id).join(User, User.id == Run.owner_id)
+                    .where(Run.id == run_id)).one_or_none()
+            if row is None:
+                return None  # deleted with its sweep
+            run, spec, sweep_name, owner = row
+            if run.mlflow_run_id is None:
+                if not self._available():
+                    return None
+                try:
+                    mlflow_id = start_tracked_run(
+                        self.tracking_uri, run.sweep_id, str(run.id), {**spec, "seed": run.seed},
+                        tags={"owner": owner, "spec_hash": run.spec_hash, "seed": run.seed},
+                        run_name=run_name(sweep_name, run.cell, run.params, run.seed))
+                    self.queue.set_mlflow_run_id(run.id, mlflow_id)
+                except Exception as error:  # unreachable server, locked store: the stage runs untracked
+                    self._down(error)
+                    return None
+                run.mlflow_run_id = mlflow_id
+            with self._lock:
+                self.known[run_id] = run.mlflow_run_id
+            return run.mlflow_run_id
+
+    def finish(self, run_ids: Collection[int]) -> None:
+        """End the MLflow runs of those of `run_ids` that reached a final state (in the pool)."""
+        with self._lock:
+            self.unfinished |= set(run_ids)
+        self.pool.submit(self._finish_pending)
+
+    def retry_pending(self) -> None:
+        if self.unfinished and self._available():
+            self.pool.submit(self._finish_pending)
+
+    def _finish_pending(self) -> None:
+        with self._lock:
+            pending, self.unfinished = self.unfinished, set()
+        if not pending:
+            return
+        with self.db.read() as session:
+            rows = session.execute(sa.select(Run.id, Run.status, Run.mlflow_run_id)
+                                   .where(Run.id.in_(sorted(pending)))).all()
+        retry = set()
+        for run_id, status, mlflow_id in rows:
+            if status not in RUN_FINAL or mlflow_id is None:
+                continue  # live again, or never tracked
+            if not self._available():
+                retry.add(run_id)
+                continue
+            try:
+                finish_run(self.tracking_uri, mlflow_id, succeeded=status == RunStatus.succeeded)
+            except Exception as error:
+                self._down(error)
+                retry.add(run_id)
+        with self._lock:
+            self.unfinished |= retry
+
+    def _available(self) -> bool:
+        return time.monotonic() >= self.down_until
+
+    def _down(self, error: Exception) -> None:
+        self.last_error = f"{type(error).__name__}: {error}"[:500]
+        self.down_until = time.monotonic() + self.retry_s
+        log.warning("MLflow unavailable (%s); stages run untracked for %.0f s", self.last_error, self.retry_s)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def run_name(sweep_name: str, cell: int, params: dict[str, Any], seed: int) -> str:
+    """The MLflow run's name: the sweep, the cell's grid values (last path part) and the seed."""
+    values = " ".join(f"{path.rsplit('.', 1)[-1]}={value}" for path, value in params.items())
+    return f"{sweep_name} #{cell} {values} seed={seed}".replace("  ", " ")
+
+
+# ---------------------------------------------------------------------------------------------
+# Jobs in flight
+
+
+class Phase(StrEnum):
+    preparing = "preparing"  # waiting for the runs' MLflow runs
+    shards = "shards"  # collection: the shard tasks
+    final = "final"  # the task whose result is the job's result
+
+
+@dataclass
+class InFlight:
+    """A claimed job and the Ray tasks of its current phase."""
+
+    job: ClaimedJob
+    tracking_future: Future
+    phase: Phase = Phase.preparing
+    tracking: dict[str, Any] | None = None
+    refs: list[ray.ObjectRef] = field(default_factory=list)
+    started: float = field(default_factory=time.monotonic)
+    lost: bool = False  # the lease keeper found the job is no longer ours
+
+    def status_line(self) -> str:
+        tasks = f"{len(self.refs)} task(s)" if self.refs else "no tasks yet"
+        tracked = len(self.tracking["run_ids"]) if self.tracking else 0
+        return (f"attempt {self.job.attempt}/{self.job.max_attempts} on {self.job.worker_id}: {self.job.stage} "
+                f"{self.phase}, {tasks}, {time.monotonic() - self.started:.0f} s, MLflow runs: {tracked}")
+
+
+class Scheduler:
+    """Claims jobs from the queue and runs them on Ray (see the module docstring).
+
+    `Scheduler(db, settings)`; or `Scheduler(settings=settings)` and `start(db, settings)` as a
+    `service.api.main.BackgroundService` beside the API."""
+
+    def __init__(self, db: Database | None = None, settings: Settings | None = None,
+                 config: SchedulerConfig | None = None):
+        self.db = db
+        self.settings = settings
+        self.config = config or SchedulerConfig()
+        self.worker_id = self.config.worker_id or default_worker_id()
+        self._flights: dict[int, InFlight] = {}
+        self._owner_of: dict[ray.ObjectRef, int] = {}
+        self._lock = threading.Lock()  # guards _flights against the lease keeper
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._ready = False
+        self._last_requeue = 0.0
+        self._last_heartbeat = 0.0
+        self._resources_cache: tuple[float, dict[str, float]] = (0.0, {})
+        self.queue: JobQueue
+        self.tracking: RunTracking
+
+    # -- life cycle -----------------------------------------------------------------------------
+    def _prepare(self, db: Database | None, settings: Settings | None) -> None:
+        if self._ready:
+            return
+        self.settings = settings or self.settings or Settings()
+        self.db = db or self.db or Database(self.settings.database_url)
+        self.queue = JobQueue(self.db, self.settings)
+        self.store_uri = absolute_uri(self.settings.artifact_root)
+        self.tracking = RunTracking(self.db, self.queue, absolute_uri(self.settings.mlflow_tracking_uri), self.config)
+        init_ray(self.settings.ray_address)
+        self._stop.clear()
+        self._ready = True
+        self._adopt()
+
+    def start(self, db: Database | None = None, settings: Settings | None = None) -> None:
+        """Connect to Ray, re-adopt this worker id's jobs, and run the loop in background threads."""
+        self._prepare(db, settings)
+        if self._threads:
+            return
+        self._threads = [threading.Thread(target=self._loop, name="hjepa-scheduler", daemon=True),
+                         threading.Thread(target=self._keep_leases, name="hjepa-lease-keeper", daemon=True)]
+        for thread in self._threads:
+            thread.start()
+        log.info("scheduler %s started (artifacts %s, MLflow %s)", self.worker_id, self.store_uri,
+                 self.tracking.tracking_uri)
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Stop the threads and cancel the tasks in flight. Their jobs stay leased to this worker
+        id: a scheduler restarted under it re-adopts them; otherwise their leases expire."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout)
+        self._threads = []
+        with self._lock:
+            flights = list(self._flights.values())
+            self._flights.clear()
+            self._owner_of.clear()
+        for flight in flights:
+            self._cancel(flight)
+        if self._ready:
+            self.tracking.close()
+            self._ready = False
+
+    def run_until_idle(self, timeout: float) -> bool:
+        """Work (or, when started, wait) until no job is live in the database and nothing is in
+        flight. False if `timeout` seconds passed first."""
+        self._prepare(None, None)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self._threads:
+                time.sleep(self.config.poll_seconds)
+            else:
+                self.tick(wait_s=self.config.poll_seconds)
+                self._heartbeat_due()
+            if self.idle():
+                return True
+        return False
+
+    def idle(self) -> bool:
+        with self._lock:
+            if self._flights:
+                return False
+        with self.db.read() as session:
+            return not session.scalar(sa.select(sa.exists().where(Job.status.in_(JOB_LIVE))))
+
+    @property
+    def in_flight(self) -> list[int]:
+        """Ids of the jobs this scheduler is running."""
+        with self._lock:
+            return sorted(self._flights)
+
+    # -- the loop -------------------------------------------------------------------------------
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.tick(wait_s=self.config.poll_seconds)
+            except Exception:  # a database hiccup must not end the scheduler; the next turn retries
+                log.exception("scheduler turn failed")
+                self._stop.wait(self.config.poll_seconds)
+
+    def tick(self, wait_s: float = 0.0) -> None:
+        """One turn: requeue expired leases, claim and dispatch, then wait up to `wait_s` for Ray
+        tasks and record what finished."""
+        now = time.monotonic()
+        if now - self._last_requeue >= self.config.requeue_every_seconds:
+            self._last_requeue = now
+            returned = self.queue.requeue_expired()
+            if returned:
+                log.info("leases expired, jobs back in the queue: %s", returned)
+        self._drop_lost()
+        self._claim()
+        self._dispatch_prepared()
+        self._collect(wait_s)
+        self.tracking.retry_pending()
+
+    def _claim(self) -> None:
+        free = self._free_resources()
+        if free["num_cpus"] <= RESOURCE_EPSILON and free.get("num_gpus", 0) <= RESOURCE_EPSILON:
+            return
+        for job in self.queue.claim(self.worker_id, n=self.config.max_claim, resources=free):
+            self._add(job)
+
+    def _add(self, job: ClaimedJob) -> None:
+        flight = InFlight(job=job, tracking_future=self.tracking.prepare(job.run_ids))
+        with self._lock:
+            self._flights[job.id] = flight
+        log.info("job %s (%s) claimed, attempt %s/%s", job.id, job.stage, job.attempt, job.max_attempts)
+
+    def _adopt(self) -> None:
+        """Jobs still leased to this worker id (a previous process under the same id died): renew
+        their leases and dispatch them again."""
+        with self.db.read() as session:
+            jobs = list(session.scalars(sa.select(Job).where(Job.worker_id == self.worker_id,
+                                                             Job.status.in_(JOB_ACTIVE)).order_by(Job.id)))
+            tickets = self.queue._tickets(session, jobs) if jobs else []  # noqa: SLF001 - see report
+        for ticket in tickets:
+            if self.queue.heartbeat(ticket.id, self.worker_id):
+                self._add(ticket)
+        if tickets:
+            log.info("re-adopted jobs %s leased to %s", [t.id for t in tickets], self.worker_id)
+
+    def _free_resources(self) -> dict[str, float]:
+        """The cluster's capacity less what this scheduler's jobs hold. (Not Ray's momentary
+        `available_resources`, which lags behind finished tasks; a second scheduler on the same
+        cluster may therefore over-claim, and Ray queues its tasks until resources free up.)"""
+        total = self._cluster_resources()
+        with self._lock:
+            held = {name: sum(f.job.resources.get(name, 0) for f in self._flights.values()) for name in RESOURCE_FIELDS}
+        return {name: max(0.0, total.get(ray_name, 0) / scale - held[name] + RESOURCE_EPSILON)
+                for name, ray_name, scale in RAY_RESOURCES}
+
+    def _cluster_resources(self) -> dict[str, float]:
+        stamp, total = self._resources_cache
+        if time.monotonic() - stamp > CLUSTER_REFRESH_S or not total:
+            total = ray.cluster_resources()
+            self._resources_cache = (time.monotonic(), total)
+        return total
+
+    # -- dispatching ----------------------------------------------------------------------------
+    def _dispatch_prepared(self) -> None:
+        with self._lock:
+            ready = [f for f in self._flights.values() if f.phase == Phase.preparing and f.tracking_future.done()]
+        for flight in ready:
+            flight.tracking = flight.tracking_future.result()
+            try:
+                self._submit(flight)
+            except Exception as error:  # e.g. an invalid payload (shard_count validates it)
+                self._fail(flight, error)
+
+    def _submit(self, flight: InFlight) -> None:
+        """Start the tasks of the flight's next phase."""
+        job, store = flight.job, self.store_uri
+        options = ray_options(job.resources)
+        if job.stage == Stage.collect and flight.phase == Phase.preparing:
+            flight.phase = Phase.shards
+            refs = [run_collect_shard.options(**options).remote(job.payload, job.key, shard, store)
+                    for shard in range(shard_count(job.payload))]
+        elif job.stage == Stage.collect:
+            flight.phase = Phase.final
+            refs = [run_finalize_collect.options(**options).remote(job.payload, job.key, store, flight.tracking)]
+        elif job.stage == Stage.train:
+            flight.phase = Phase.final
+            dataset = upstream_key(job, Stage.collect)
+            refs = [run_train.options(**options).remote(job.payload, job.key, dataset, store, flight.tracking)]
+        else:
+            flight.phase = Phase.final
+            checkpoint = upstream_key(job, Stage.train) if Stage.train.value in job.upstream else None
+            refs = [run_evaluate.options(**options).remote(job.payload, job.key, checkpoint, store, flight.tracking)]
+        with self._lock:
+            flight.refs = refs
+            self._owner_of.update({ref: job.id for ref in refs})
+
+    def _collect(self, wait_s: float) -> None:
+        """Wait up to `wait_s` for any task, then take in every task that finished."""
+        with self._lock:
+            refs = list(self._owner_of)
+            preparing = any(f.phase == Phase.preparing for f in self._flights.values())
+        timeout = PREPARING_WAIT_S if preparing else wait_s
+        if not refs:
+            self._stop.wait(timeout)
+            return
+        ray.wait(refs, num_returns=1, timeout=timeout, fetch_local=False)
+        done, _ = ray.wait(refs, num_returns=len(refs), timeout=0, fetch_local=False)
+        by_job: dict[int, list[ray.ObjectRef]] = defaultdict(list)
+        with self._lock:
+            for ref in done:
+                by_job[self._owner_of.pop(ref)].append(ref)
+        for job_id, finished in sorted(by_job.items()):
+            with self._lock:
+                flight = self._flights.get(job_id)
+            if flight is not None:
+                self._take_in(flight, finished)
+
+    def _take_in(self, flight: InFlight, finished: list[ray.ObjectRef]) -> None:
+        """Results of some of the flight's tasks; when its phase is done, the next phase or the outcome."""
+        with self._lock:
+            flight.refs = [ref for ref in flight.refs if ref not in finished]
+        try:
+            results = ray.get(finished)  # raises the first task error
+        except Exception as error:
+            self._fail(flight, error)
+            return
+        if flight.refs:
+            return  # shards still running
+        if flight.phase == Phase.shards:
+            try:
+                self._submit(flight)
+            except Exception as error:
+                self._fail(flight, error)
+            return
+        self._complete(flight, results[-1])
+
+    # -- outcomes -------------------------------------------------------------------------------
+    def _complete(self, flight: InFlight, result: dict[str, Any]) -> None:
+        job = flight.job
+        artifacts = [ArtifactRecord(**record) for record in result.get("artifacts", [])]
+        recorded = self.queue.complete(job.id, result, artifacts, worker_id=self.worker_id,
+                                       log_tail=f"{flight.status_line()}: succeeded on node {result.get('node_id')}")
+        self._remove(flight)
+        if recorded:
+            log.info("job %s (%s) succeeded in %.1f s", job.id, job.stage, time.monotonic() - flight.started)
+            self.tracking.finish(job.run_ids)
+        else:
+            log.warning("job %s finished but is no longer leased to %s (cancelled or re-leased)", job.id,
+                        self.worker_id)
+
+    def _fail(self, flight: InFlight, error: BaseException) -> None:
+        job = flight.job
+        message, retryable = failure(error)
+        self._cancel(flight)
+        status = self.queue.fail(job.id, message, retryable=retryable, worker_id=self.worker_id,
+                                 log_tail=f"{flight.status_line()}: {message}")
+        self._remove(flight)
+        log.warning("job %s (%s) failed (%s): now %s", job.id, job.stage, "retryable" if retryable else "final",
+                    status)
+        self.tracking.finish(job.run_ids)
+
+    def _drop_lost(self) -> None:
+        with self._lock:
+            lost = [f for f in self._flights.values() if f.lost]
+        for flight in lost:
+            log.warning("job %s is no longer leased to %s: cancelling its tasks", flight.job.id, self.worker_id)
+            self._cancel(flight)
+            self._remove(flight)
+            self.tracking.finish(flight.job.run_ids)
+
+    def _cancel(self, flight: InFlight) -> None:
+        for ref in flight.refs:
+            try:
+                ray.cancel(ref, force=True)  # a killed training keeps its checkpoints in staging
+            except Exception:  # already finished, or Ray is shutting down
+                pass
+        self._forget_refs(flight)
+
+    def _forget_refs(self, flight: InFlight) -> None:
+        with self._lock:
+            for ref in flight.refs:
+                self._owner_of.pop(ref, None)
+            flight.refs = []
+
+    def _remove(self, flight: InFlight) -> None:
+        with self._lock:
+            self._flights.pop(flight.job.id, None)
+
+    # -- leases ---------------------------------------------------------------------------------
+    @property
+    def heartbeat_every(self) -> float:
+        return max(MIN_HEARTBEAT_S, self.settings.lease_seconds / HEARTBEATS_PER_LEASE)
+
+    def _keep_leases(self) -> None:
+        while not self._stop.wait(self.heartbeat_every):
+            self._heartbeat_all()
+
+    def _heartbeat_due(self) -> None:
+        """Heartbeats when the caller drives the loop (`run_until_idle` without `start`)."""
+        now = time.monotonic()
+        if now - self._last_heartbeat >= self.heartbeat_every:
+            self._last_heartbeat = now
+            self._heartbeat_all()
+
+    def _heartbeat_all(self) -> None:
+        with self._lock:
+            flights = list(self._flights.values())
+        for flight in flights:
+            try:
+                if not self.queue.heartbeat(flight.job.id, self.worker_id, log_tail=flight.status_line()):
+                    flight.lost = True
+            except Exception:  # the database is briefly unreachable: the lease has slack for this
+                log.exception("heartbeat of job %s failed", flight.job.id)
+
+
+def upstream_key(job: ClaimedJob, stage: Stage) -> str:
+    try:
+        return job.upstream[stage.value]["key"]
+    except KeyError:
+        raise ValueError(f"job {job.id} ({job.stage}) has no upstream {stage} job") from None
+
+
+def run_scheduler(db: Database, settings: Settings, config: SchedulerConfig | None = None,
+                  until: Callable[[], bool] | None = None) -> Scheduler:
+    """Start a scheduler and block until `until()` is true (default: forever, e.g. until Ctrl-C)."""
+    scheduler = Scheduler(db, settings, config)
+    scheduler.start()
+    try:
+        while not (until and until()):
+            time.sleep(scheduler.config.poll_seconds)
+    finally:
+        scheduler.stop()
+    return scheduler

@@ -1,0 +1,67 @@
+"""Service settings: environment variables prefixed `HJEPA_` (or a `.env` file), embedded defaults.
+
+Everything lives under one data dir (`./.hjepa`, or `HJEPA_DATA_DIR`) unless pointed elsewhere:
+the SQLite database, the local MLflow store and the artifact folder. A team deployment sets
+`HJEPA_DATABASE_URL=postgresql+psycopg://...`, `HJEPA_RAY_ADDRESS` and `HJEPA_MLFLOW_TRACKING_URI`.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_DATA_DIR = Path(".hjepa")
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="HJEPA_", env_file=".env", extra="ignore")
+
+    data_dir: Path = Field(DEFAULT_DATA_DIR, description="local state: SQLite DB, MLflow store, artifacts")
+    database_url: str = Field("", description="SQLAlchemy URL; default: SQLite file in the data dir")
+    ray_address: str | None = Field(None, description="Ray cluster address; None starts a local Ray")
+    mlflow_tracking_uri: str = Field("", description="default: a SQLite MLflow store in the data dir")
+    mlflow_artifact_root: str = Field("", description="where MLflow keeps run artifacts; default: data_dir/mlartifacts")
+    artifact_root: str = Field("", description="where stage outputs are written; default: data_dir/artifacts")
+
+    # Admission control
+    max_sweep_runs: int = Field(2_000, ge=1, description="largest grid x seeds one sweep may expand to")
+    owner_quota_runs: int = Field(20_000, ge=1, description="most unfinished runs one member may hold")
+    max_body_bytes: int = Field(1_000_000, ge=1_024, description="largest request body accepted")
+
+    # Queue
+    lease_seconds: float = Field(60.0, gt=0, description="a claimed job is lost unless heartbeated within this")
+    max_attempts: int = Field(3, ge=1, le=100, description="attempts before a job is failed for good")
+    backoff_base_seconds: float = Field(5.0, ge=0, description="retry delay after attempt a: base * 2**(a-1)")
+    backoff_max_seconds: float = Field(600.0, ge=0, description="cap on the retry delay")
+
+    # Client side (the CLI)
+    api_url: str = Field("http://127.0.0.1:8000", description="where `hjepa` CLI commands send requests")
+    token: SecretStr | None = Field(None, description="the member's bearer token for the CLI")
+
+    @model_validator(mode="after")
+    def _fill_data_dir_defaults(self) -> Settings:
+        if not self.database_url:
+            self.database_url = f"sqlite:///{(self.data_dir / 'hjepa.db').as_posix()}"
+        if not self.mlflow_tracking_uri:
+            self.mlflow_tracking_uri = f"sqlite:///{(self.data_dir / 'mlflow.db').as_posix()}"
+        if not self.mlflow_artifact_root:
+            self.mlflow_artifact_root = (self.data_dir / "mlartifacts").as_posix()
+        if not self.artifact_root:
+            self.artifact_root = (self.data_dir / "artifacts").as_posix()
+        return self
+
+    @property
+    def artifact_dir(self) -> Path | None:
+        """The artifact root as a local folder, or None when it is a remote URI (s3://...)."""
+        root = self.artifact_root
+        if root.startswith("file://"):
+            return Path(root.removeprefix("file://"))
+        return None if "://" in root else Path(root)
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,74 @@
+"""The `hjepa` service commands against the real app (the CLI's HTTP client over TestClient)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from fastapi.testclient import TestClient
+
+from service.api.main import create_app
+from service.cli import build_parser
+from service.client import Client
+from service.settings import Settings
+from tests.service.helpers import sweep_yaml
+
+
+def cli(command: list[str], client: Client | None = None, **kwargs) -> int:
+    args = build_parser(command[0]).parse_args(command)
+    return args._run(args, client=client, **kwargs) if client or kwargs else args._run(args)
+
+
+@pytest.fixture
+def as_alice(client, members) -> Client:
+    return Client("http://test", members["alice"].token, http=client)
+
+
+def test_submit_status_runs_cancel_retry(as_alice, tmp_path, capsys):
+    spec = tmp_path / "sweep.yaml"
+    spec.write_text(sweep_yaml("cli", grid="{model.preset: [nano, micro]}", seeds="[0, 1]"))
+    assert cli(["submit", str(spec), "--json"], as_alice) == 0
+    created = json.loads(capsys.readouterr().out)
+    assert created["runs"] == 4
+
+    assert cli(["status", str(created["sweep_id"])], as_alice) == 0
+    out = capsys.readouterr().out
+    assert "'cli' by alice" in out and "0/4" in out and "collect" in out and "(1 queued)" in out
+
+    assert cli(["runs", "--sweep", str(created["sweep_id"]), "--spec", "model.preset=nano"], as_alice) == 0
+    out = capsys.readouterr().out
+    assert "2 of 2 runs" in out and "model.preset=nano" in out
+
+    assert cli(["cancel", "run", str(created["run_ids"][0])], as_alice) == 0
+    assert "cancelled 1 runs" in capsys.readouterr().out
+    assert cli(["retry", "sweep", str(created["sweep_id"])], as_alice) == 0
+    assert "re-queued 0 jobs" in capsys.readouterr().out  # nothing failed
+
+
+def test_errors_are_reported_not_raised(as_alice, tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nbase: {task: fly}\n")
+    assert cli(["submit", str(bad)], as_alice) == 1
+    assert "base.task" in capsys.readouterr().err
+    assert cli(["status", "999"], as_alice) == 1
+    assert "404" in capsys.readouterr().err
+    assert cli(["submit", str(tmp_path / "missing.yaml")], as_alice) == 2
+
+
+def test_token_bootstrap_creates_the_first_admin_directly_then_only_once(tmp_path, capsys):
+    fresh = tmp_path / "fresh"
+    settings = Settings(data_dir=fresh, database_url=f"sqlite:///{fresh / 'hjepa.db'}", _env_file=None)
+    assert cli(["token", "create", "--admin", "root"], settings=settings) == 0
+    token = capsys.readouterr().out.strip()
+    assert token.startswith("hjp_")
+    assert cli(["token", "create", "--admin", "second"], settings=settings) == 1  # an admin exists now
+
+    with TestClient(create_app(settings)) as http:
+        root = Client("http://test", token, http=http)
+        assert root.me() == {**root.me(), "name": "root", "is_admin": True}
+        # the admin creates a member and a token for them through the API
+        assert cli(["token", "create", "carol", "--label", "laptop"], root, settings=settings) == 0
+        carol = Client("http://test", capsys.readouterr().out.strip(), http=http)
+        assert carol.me()["name"] == "carol" and not carol.me()["is_admin"]
+        assert cli(["token", "list", "carol"], carol, settings=settings) == 0
+        assert "laptop" in capsys.readouterr().out

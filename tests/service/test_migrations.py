@@ -1,0 +1,69 @@
+"""Alembic migrations up and down on a fresh PostgreSQL database and on SQLite; the models
+match what the migrations create (no drift)."""
+
+from __future__ import annotations
+
+import pytest
+import sqlalchemy as sa
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+
+from service.db import autogenerate_filter, current_revision, downgrade, head_revision, make_engine, upgrade
+from service.models import Base
+from tests.service.conftest import PG_URL, create_pg_database, drop_pg_database
+
+TABLES = {"users", "api_tokens", "sweeps", "experiment_specs", "runs", "jobs", "job_dependencies", "run_jobs", "artifacts", "metrics",
+          "fits"}
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def empty_url(request, tmp_path):
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'fresh.db'}"
+        return
+    name = create_pg_database("hjepa_test_migrations")
+    try:
+        yield PG_URL.format(name=name)
+    finally:
+        drop_pg_database(name)
+
+
+def tables(url: str) -> set[str]:
+    engine = make_engine(url)
+    try:
+        return set(sa.inspect(engine).get_table_names()) - {"alembic_version"}
+    finally:
+        engine.dispose()
+
+
+def test_upgrade_downgrade_upgrade(empty_url):
+    assert tables(empty_url) == set()
+    upgrade(empty_url)
+    assert tables(empty_url) == TABLES
+    engine = make_engine(empty_url)
+    try:
+        assert current_revision(engine) == head_revision(empty_url)
+        with engine.connect() as connection:  # the models describe exactly the migrated schema
+            options = {"include_object": autogenerate_filter(connection.dialect.name)}
+            assert compare_metadata(MigrationContext.configure(connection, opts=options), Base.metadata) == []
+    finally:
+        engine.dispose()
+    downgrade(empty_url)
+    assert tables(empty_url) == set()
+    upgrade(empty_url)
+    assert tables(empty_url) == TABLES
+
+
+def test_constraints_hold_in_the_database(empty_url):
+    """Statuses are checked by the database itself, not only by Python."""
+    upgrade(empty_url)
+    engine = make_engine(empty_url)
+    try:
+        with pytest.raises(sa.exc.IntegrityError), engine.begin() as connection:
+            connection.execute(sa.text("INSERT INTO users (name, is_admin, created_at) VALUES ('a', false, '2026-01-01')"))
+            connection.execute(sa.text(
+                "INSERT INTO jobs (key, stage, payload, status, priority, owner_id, num_cpus, num_gpus, memory_mb, "
+                "attempts, max_attempts, created_at, updated_at) VALUES ('k', 'collect', '{}', 'exploded', 0, 1, 1, 0, "
+                "0, 0, 1, '2026-01-01', '2026-01-01')"))
+    finally:
+        engine.dispose()
