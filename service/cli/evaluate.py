@@ -85,7 +85,8 @@ NOT_AVERAGED = {"seed", "episodes", "reads_state", "upper_bound"}  # settings an
 
 
 def _numeric(result: dict[str, Any]) -> dict[str, float]:
-    return {k: float(v) for k, v in result.items() if isinstance(v, (int, float)) and k not in NOT_AVERAGED}
+    return {k: float(v) for k, v in result.items()
+            if isinstance(v, (int, float)) and k not in NOT_AVERAGED and not k.startswith("checkpoint_")}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -118,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {"planner": spec.planner.kind, "task": spec.env.task, "reads_state": spec.planner.reads_state,
                                "upper_bound": bool(last.get("upper_bound")), "episodes_per_seed": spec.evaluation.episodes}
     if model is not None:
-        summary["checkpoint"] = str(args.checkpoint)
+        summary.update(checkpoint=str(args.checkpoint), checkpoint_task=last.get("checkpoint_task"),
+                       checkpoint_step=last.get("checkpoint_step"), checkpoint_collapsed=last.get("checkpoint_collapsed"))
     summary.update(aggregate_seeds(per_seed))
     for key in ("success_rate", "ever_success_rate", "final_distance_mean", "plan_ms_per_action", "plan_diversity"):
         if f"{key}_mean" in summary:

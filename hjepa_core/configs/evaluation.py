@@ -1,0 +1,60 @@
+"""Closed-loop evaluation configs (paper §IV-F, §VII-E, Appendix C) and the evaluate stage's spec."""
+
+from __future__ import annotations
+
+from pydantic import Field, ValidationInfo, field_validator
+
+from hjepa_core.configs.base import StrictModel
+from hjepa_core.configs.env import EnvConfig
+from hjepa_core.configs.planner import PlannerConfig
+from hjepa_core.configs.seeds import MAX_EPISODES, MAX_RUN_SEED
+
+
+class EvalConfig(StrictModel):
+    """How many closed-loop episodes, what to record, and how success is judged."""
+
+    episodes: int = Field(20, ge=1, le=MAX_EPISODES)
+    media_episodes: int = Field(2, ge=0, description="the first this many episodes are saved as GIFs")
+    success_threshold_m: float | None = Field(
+        None, gt=0, description="None: the env's own success (EnvConfig.success_threshold_m); else distance below this"
+    )
+    prediction_horizons: tuple[int, ...] = Field(
+        (1, 2, 4, 8), description="steps ahead at which latent prediction error is measured (Appendix C)"
+    )
+    prediction_windows: int = Field(64, ge=0, description="held-out windows for latent prediction error (0: skip)")
+    diversity_goals: int = Field(
+        4, ge=0, description="goals of other episodes planned from the first start (Appendix C; 0 or 1: skip)"
+    )
+    torch_threads: int = Field(
+        1, ge=0, description="torch intra-op threads while evaluating (0: leave torch's setting); planning's small "
+        "batched ops run fastest on one, and several threads on a shared CPU can be many times slower",
+    )
+    media_fps: int = Field(10, ge=1, le=60)
+    media_scale: int = Field(2, ge=1, le=8, description="nearest-neighbour upscaling of GIF frames")
+
+    @field_validator("media_episodes")
+    @classmethod
+    def _media_within_episodes(cls, media: int, info: ValidationInfo) -> int:
+        episodes = info.data.get("episodes")
+        if episodes is not None and media > episodes:
+            raise ValueError(f"media_episodes ({media}) must not exceed episodes ({episodes})")
+        return media
+
+    @field_validator("prediction_horizons")
+    @classmethod
+    def _positive_horizons(cls, horizons: tuple[int, ...]) -> tuple[int, ...]:
+        if any(h < 1 for h in horizons):
+            raise ValueError(f"prediction_horizons must all be >= 1, got {horizons}")
+        return tuple(sorted(set(horizons)))
+
+
+class EvalSpec(StrictModel):
+    """What the evaluate stage needs besides a checkpoint: the task, the planner, the protocol, the run seed.
+
+    Episode i resets the env with `evaluation_seed(seed, i)`, disjoint from every training trajectory seed.
+    """
+
+    env: EnvConfig
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)
+    evaluation: EvalConfig = Field(default_factory=EvalConfig)
+    seed: int = Field(0, ge=0, le=MAX_RUN_SEED)

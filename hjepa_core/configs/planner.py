@@ -1,0 +1,131 @@
+"""Planner configs: CEM (paper Table VII), the Eq. 14 objective, and the manual MPC baseline (§VII-C).
+
+`PlannerConfig.kind` picks the planner:
+
+- `flat`: level-1 CEM toward the final goal embedding (the paper's single-level JEPA planner).
+- `hierarchical`: Algorithm 1 — the upper level(s) propose a sub-goal, level-1 CEM plans toward it.
+- `mpc`: the manual baseline — CEM over an analytical tabletop model with hand-engineered costs. Reads
+  simulator state (it is a baseline, not a learned planner).
+- `oracle`: CEM over copies of the true simulator with the MPC costs. Reads simulator state; an UPPER BOUND
+  on what planning with a perfect model could achieve, never a result of the method.
+- `random`: uniformly random actions; a floor.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, ValidationInfo, field_validator
+
+from hjepa_core.configs.base import StrictModel
+
+PlannerKind = Literal["flat", "hierarchical", "mpc", "oracle", "random"]
+LEARNED_KINDS: frozenset[str] = frozenset({"flat", "hierarchical"})
+STATE_READING_KINDS: frozenset[str] = frozenset({"mpc", "oracle"})
+
+
+class CEMConfig(StrictModel):
+    """Cross-entropy method over action sequences in [-1, 1]^A (defaults: Table VII)."""
+
+    samples: int = Field(64, ge=1, description="candidate sequences per iteration")
+    elites: int = Field(4, ge=1, description="best candidates the sampling distribution is refit to")
+    iterations: int = Field(3, ge=1)
+    horizon: int = Field(8, ge=1, description="planned steps; only the first is executed (receding horizon)")
+    std_init: float = Field(0.5, gt=0, description="sampling std at the start of every replanning step")
+    std_floor: float = Field(0.05, ge=0, description="lower bound on the refit std, so CEM keeps exploring")
+    action_norm_bound: float | None = Field(
+        1.0, gt=0, description="L2 bound on each sampled action vector (None: only the [-1, 1] box)"
+    )
+    warm_start: bool = Field(True, description="start each step from the previous mean shifted by one step")
+
+    @field_validator("elites")
+    @classmethod
+    def _elites_within_samples(cls, elites: int, info: ValidationInfo) -> int:
+        samples = info.data.get("samples")
+        if samples is not None and elites > samples:
+            raise ValueError(f"elites ({elites}) must not exceed samples ({samples})")
+        return elites
+
+    @field_validator("std_floor")
+    @classmethod
+    def _floor_below_init(cls, floor: float, info: ValidationInfo) -> float:
+        init = info.data.get("std_init")
+        if init is not None and floor > init:
+            raise ValueError(f"std_floor ({floor}) must not exceed std_init ({init})")
+        return floor
+
+
+class ObjectiveConfig(StrictModel):
+    """Eq. 14: J = -sum_tau gamma^tau d(z_tau, z_goal) - lambda_a sum_tau ||a_tau||^2."""
+
+    discount: float = Field(1.0, gt=0, le=1, description="gamma of Eq. 14")
+    action_penalty: float = Field(0.01, ge=0, description="lambda_a of Eq. 14")
+    distance: Literal["l1", "l2"] = Field("l1", description="latent energy; l1 as in V-JEPA 2-AC")
+    subgoal_score: Literal["stride", "horizon"] = Field(
+        "stride",
+        description="hierarchical: compare the lifted rollout with the sub-goal at t+K only (where the sub-goal "
+        "is meant to be reached) or at every step of the horizon",
+    )
+
+
+class ReachCostConfig(StrictModel):
+    """Hand-engineered Reach cost: distance of the end-effector to the target."""
+
+    distance_weight: float = Field(1.0, ge=0)
+    terminal_weight: float = Field(2.0, ge=0, description="extra weight on the distance at the horizon end")
+    action_weight: float = Field(0.001, ge=0)
+
+
+class PushCostConfig(StrictModel):
+    """Hand-engineered Push cost: block to goal, plus shaping that brings the end-effector behind the block."""
+
+    block_weight: float = Field(10.0, ge=0, description="block-to-goal distance")
+    terminal_weight: float = Field(10.0, ge=0, description="extra weight on block-to-goal at the horizon end")
+    approach_weight: float = Field(1.0, ge=0, description="end-effector to the pre-push point behind the block")
+    height_weight: float = Field(1.0, ge=0, description="end-effector height above the block's centre height")
+    standoff_m: float = Field(0.01, ge=0, description="gap between end-effector and block at the pre-push point")
+    action_weight: float = Field(0.001, ge=0)
+
+
+class ContactModelConfig(StrictModel):
+    """Simplified pushing contact of the analytical model: the end-effector sphere pushes the block, seen from
+    above as a disc, quasi-statically (the block moves only while pushed and never rotates)."""
+
+    block_radius_scale: float = Field(
+        1.41, ge=1.0, le=1.5, description="the block's contact radius over its half size (1: inscribed, 1.41: corners)"
+    )
+    push_efficiency: float = Field(
+        1.0, gt=0, le=1, description="fraction of the penetration the block moves away (1: rigid, no slip)"
+    )
+    substeps: int = Field(2, ge=1, le=20, description="contact checks per control step along the straight move")
+
+
+class MPCConfig(StrictModel):
+    """The manual MPC baseline's tuning knobs (§VII-C: cost weights, planning horizon, constraint penalties).
+
+    Tuned on seeds from the `trajectory_seed` range only (data seed 7), never on evaluation seeds: the
+    corner radius of the block (it arrives at random yaw) and a 15-step horizon (30 cm of travel, enough to
+    walk around the block) took Push from 92.5 % to 100 % of 40 tuning episodes.
+    """
+
+    cem: CEMConfig = Field(
+        default_factory=lambda: CEMConfig(samples=128, elites=8, iterations=4, horizon=15, std_init=0.6)
+    )
+    reach: ReachCostConfig = Field(default_factory=ReachCostConfig)
+    push: PushCostConfig = Field(default_factory=PushCostConfig)
+    contact: ContactModelConfig = Field(default_factory=ContactModelConfig)
+
+
+class PlannerConfig(StrictModel):
+    """Which planner, and its settings. `cem` and `objective` serve the learned planners; `mpc` the baselines."""
+
+    kind: PlannerKind = "hierarchical"
+    cem: CEMConfig = Field(default_factory=CEMConfig)
+    objective: ObjectiveConfig = Field(default_factory=ObjectiveConfig)
+    mpc: MPCConfig = Field(default_factory=MPCConfig)
+    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: a loaded checkpoint runs on CUDA when present, else CPU; an in-memory model stays where it is")
+
+    @property
+    def reads_state(self) -> bool:
+        """Whether this planner reads simulator state (baselines only; the report says which did)."""
+        return self.kind in STATE_READING_KINDS

@@ -1,0 +1,128 @@
+"""One closed-loop episode: observe, plan, act, repeat (paper §IV-E: only the first action is executed).
+
+Two kinds of planner, two code paths, chosen by type:
+
+- an `ObservationPlanner` (flat, hierarchical, random) is reset with the goal observation and then sees
+  only `ObservationStack`s of the last k observations. It is never handed the env, and this loop never
+  calls `env.sim_state()` for it, so a learned planner cannot read simulator state.
+- a `StatePlanner` (manual MPC, oracle: baselines) is handed `env.sim_state()` every step; the evaluation
+  report marks those runs `reads_state`.
+
+The frame buffer holds the last k observations; at reset it is filled by repeating the first one.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from hjepa_core.planning.observations import ObservationStack
+
+Observation = Mapping[str, np.ndarray]
+
+
+@runtime_checkable
+class ObservationPlanner(Protocol):
+    """Sees observations only (learned planners and the random floor)."""
+
+    name: str
+    reads_state: bool  # always False
+    frame_stack: int
+
+    def reset(self, goal: ObservationStack, seed: int) -> None: ...
+
+    def act(self, history: ObservationStack) -> np.ndarray: ...
+
+
+@runtime_checkable
+class StatePlanner(Protocol):
+    """Reads simulator state every step (baselines only)."""
+
+    name: str
+    reads_state: bool  # always True
+
+    def reset(self, seed: int) -> None: ...
+
+    def act_on_state(self, sim_state: Mapping[str, np.ndarray]) -> np.ndarray: ...
+
+
+class FrameBuffer:
+    """The last k observations, oldest first; padded at reset by repeating the first observation."""
+
+    def __init__(self, k: int) -> None:
+        if k < 1:
+            raise ValueError(f"frame_stack must be >= 1, got {k}")
+        self.k = k
+        self.frames: deque[Observation] = deque(maxlen=k)
+
+    def reset(self, first: Observation) -> None:
+        self.frames.clear()
+        self.frames.extend([first] * self.k)
+
+    def push(self, obs: Observation) -> None:
+        self.frames.append(obs)
+
+    def stack(self) -> ObservationStack:
+        return ObservationStack.from_frames(list(self.frames))
+
+
+@dataclass
+class EpisodeLog:
+    """What one episode leaves behind; metrics and media are computed from it."""
+
+    seed: int
+    distances: list[float] = field(default_factory=list)  # info['distance'] after each step
+    successes: list[bool] = field(default_factory=list)  # info['success'] after each step
+    plan_ms: list[float] = field(default_factory=list)  # planning time of each action
+    actions: list[np.ndarray] = field(default_factory=list)
+    observations: list[Observation] = field(default_factory=list)  # o_0 ... o_T, when recorded
+    goal: Observation | None = None  # the goal observation, when recorded
+    subgoals: list[Any] = field(default_factory=list)  # level-2 sub-goal latent per step, when the planner has one
+    reads_state: bool = False
+
+    @property
+    def steps(self) -> int:
+        return len(self.distances)
+
+
+def run_episode(env: Any, planner: ObservationPlanner | StatePlanner, seed: int, record: bool = False) -> EpisodeLog:
+    """Reset `env` with `seed`, run it to the end with `planner`; `record` keeps observations for media."""
+    obs, _ = env.reset(seed=seed)
+    log = EpisodeLog(seed=seed, reads_state=bool(planner.reads_state))
+    if isinstance(planner, StatePlanner) and planner.reads_state:
+        planner.reset(seed)
+        step_fn = lambda: planner.act_on_state(env.sim_state())  # noqa: E731 (the baseline path)
+        buffer = None
+    elif isinstance(planner, ObservationPlanner) and not planner.reads_state:
+        goal = env.goal_observation()
+        planner.reset(ObservationStack.repeat(goal, planner.frame_stack), seed)
+        buffer = FrameBuffer(planner.frame_stack)
+        buffer.reset(obs)
+        step_fn = lambda: planner.act(buffer.stack())  # noqa: E731 (observations only)
+    else:
+        raise TypeError(f"{type(planner).__name__} is neither an ObservationPlanner nor a StatePlanner")
+    if record:
+        log.observations.append(obs)
+        log.goal = env.goal_observation()
+    done = False
+    while not done:
+        start = time.perf_counter()
+        action = np.asarray(step_fn(), dtype=np.float32)
+        log.plan_ms.append(1000.0 * (time.perf_counter() - start))
+        subgoal = getattr(planner, "last_subgoal", None)
+        obs, _, terminated, truncated, info = env.step(action)
+        if buffer is not None:
+            buffer.push(obs)
+        log.actions.append(action)
+        log.distances.append(float(info["distance"]))
+        log.successes.append(bool(info["success"]))
+        if record:
+            log.observations.append(obs)
+            log.subgoals.append(None if subgoal is None else subgoal.detach().cpu().numpy().reshape(-1))
+        done = bool(terminated or truncated)
+    return log

@@ -1,0 +1,94 @@
+"""Cross-entropy method over action sequences, batched over candidates (paper §IV-E, Algorithm 1, Table VII).
+
+Receding horizon: `plan` optimises an H-step sequence and returns the best candidate; the caller executes its
+first action and calls `plan` again at the next step. Three details made CEM planning work for peers (DESIGN
+science notes) and are built in:
+
+- warm start: each step starts from the previous step's final mean shifted by one step (the freed last step
+  is zero), instead of from scratch;
+- a floor on the sampling std, so the refit distribution never collapses onto a single sequence;
+- bounded actions: every sampled action is clipped to the env's box [-1, 1] and, if configured, scaled down
+  to an L2 norm of at most `action_norm_bound`.
+
+All candidates of an iteration are scored in one batched call on the planner's device.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from hjepa_core.configs.planner import CEMConfig
+
+ACTION_LOW, ACTION_HIGH = -1.0, 1.0  # the env's normalised action box
+
+ScoreFn = Callable[[torch.Tensor], torch.Tensor]
+"""Maps candidate sequences [N, H, A] to scores [N]; higher is better (J of Eq. 14 or a negated cost)."""
+
+
+def bound_actions(actions: torch.Tensor, norm_bound: float | None) -> torch.Tensor:
+    """Clip to the action box, then shrink any action vector whose L2 norm exceeds `norm_bound`."""
+    actions = actions.clamp(ACTION_LOW, ACTION_HIGH)
+    if norm_bound is None:
+        return actions
+    norms = actions.norm(dim=-1, keepdim=True)
+    return actions * (norm_bound / norms.clamp_min(norm_bound))
+
+
+def refit(candidates: torch.Tensor, scores: torch.Tensor, elites: int, std_floor: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The CEM update: mean and std (floored) of the `elites` highest-scoring candidates."""
+    top = scores.topk(elites).indices
+    elite = candidates[top]
+    return elite.mean(0), elite.std(0, unbiased=False).clamp_min(std_floor)
+
+
+def shift(mean: torch.Tensor) -> torch.Tensor:
+    """Warm start for the next step: drop the executed first step, append a zero action."""
+    return torch.cat([mean[1:], torch.zeros_like(mean[:1])])
+
+
+class CEM:
+    """Stateful receding-horizon CEM; `reset(seed)` at each episode start, then `plan(score)` every step."""
+
+    def __init__(self, cfg: CEMConfig, action_dim: int, device: torch.device | str = "cpu") -> None:
+        self.cfg = cfg
+        self.action_dim = action_dim
+        self.device = torch.device(device)
+        self.generator = torch.Generator(device=self.device)
+        self.mean = self._zeros()
+        self.last_score = float("-inf")  # J of the last returned sequence
+        self.reset(0)
+
+    def _zeros(self) -> torch.Tensor:
+        return torch.zeros(self.cfg.horizon, self.action_dim, device=self.device)
+
+    def reset(self, seed: int) -> None:
+        self.generator.manual_seed(seed)
+        self.mean = self._zeros()
+
+    def sample(self, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+        noise = torch.randn(
+            (self.cfg.samples, *mean.shape), generator=self.generator, device=self.device, dtype=mean.dtype
+        )
+        return bound_actions(mean + std * noise, self.cfg.action_norm_bound)
+
+    @torch.inference_mode()
+    def plan(self, score: ScoreFn) -> torch.Tensor:
+        """Return the best sequence found [H, A]; remember the (shifted) final mean for the next step."""
+        cfg = self.cfg
+        mean = self.mean if cfg.warm_start else self._zeros()
+        std = torch.full_like(mean, cfg.std_init)
+        best, best_score = mean, -float("inf")
+        for _ in range(cfg.iterations):
+            candidates = self.sample(mean, std)
+            scores = score(candidates)
+            if scores.shape != (cfg.samples,):
+                raise ValueError(f"the score function must return [{cfg.samples}] scores, got {tuple(scores.shape)}")
+            i = int(scores.argmax())
+            if float(scores[i]) > best_score:
+                best, best_score = candidates[i], float(scores[i])
+            mean, std = refit(candidates, scores, cfg.elites, cfg.std_floor)
+        self.mean = shift(mean) if cfg.warm_start else self._zeros()
+        self.last_score = best_score
+        return best

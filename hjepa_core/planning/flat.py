@@ -1,0 +1,28 @@
+"""Flat planner: level-1 CEM straight toward the final goal embedding (the paper's single-level planner).
+
+Level 1 is conditioned on the final goal: the goal latent itself for a one-level model (its goal token),
+the goal lifted to level 2 through the target lifts for a model with upper levels. That is the token the
+training stage gives g1 by default (`hjepa_core.training.objective`: the lifted target latent of a hindsight
+goal at or beyond t+K), so the final goal is in distribution. Each candidate is scored by Eq. 14 in level-1
+space against the goal embedding, over the whole horizon.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from hjepa_core.planning.latent import LatentPlanner, RolloutScore
+
+
+class FlatPlanner(LatentPlanner):
+    name = "flat"
+
+    @torch.inference_mode()
+    def reset(self, goal, seed: int) -> None:
+        super().reset(goal, seed)
+        levels = self.model.levels
+        self.token = self.goal_z1 if levels == 1 else self.model.lift(self.goal_z1, 2, target=True)
+
+    def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor, RolloutScore]:
+        goal = self.goal_z1
+        return self.token, lambda latents, actions: self.objective(latents, goal, actions)

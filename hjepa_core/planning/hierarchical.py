@@ -1,0 +1,68 @@
+"""Hierarchical planner (paper Algorithm 1), replanning every step.
+
+1-3. encode the current observation z1 = f1(o_t) (online encoder) and the goal z1_g = f1_target(o_g) (EMA
+     target encoder); lift both to the upper levels, z_l = f_l(... f2(z1)) (the goal through the target
+     lifts, as training embeds goals).
+4.   each upper level l proposes its coarse sub-goal s_l = g_l(z_l, z_l_goal) (Eq. 7), the latent of the
+     observation K_l env steps on (K_2 = K, K_3 = K^2).
+5-10. CEM over level-1 action sequences: the level-1 predictor rolls candidates out conditioned on the
+     level-2 sub-goal s_2 (its sub-goal token c1, Eq. 6).
+8.   Score (the choice DESIGN asks us to document, the same sub-goal space as `hjepa_core.models.hjepa`): the
+     predicted level-1 latent at t+K is lifted through the target f2 and compared with s_2 in level-2 space
+     by Eq. 14. We map the rollout up rather than decode the sub-goal down: f2 is trained and needs no extra
+     head, and s_2 is trained to be exactly the lifted target latent at t+K. `objective.subgoal_score =
+     "horizon"` compares every step of the rollout instead. With three levels the level-3 view of the
+     rollout at t + min(K^2, H) is compared with s_3 too: both views are concatenated, so the per-dimension
+     distance averages over both levels' coordinates.
+11.  Return the first action of the best sequence.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from hjepa_core.planning.latent import LatentPlanner, RolloutScore
+
+
+class HierarchicalPlanner(LatentPlanner):
+    name = "hierarchical"
+
+    def __init__(self, cfg, model) -> None:
+        if model.levels < 2:
+            raise ValueError(
+                f"planner.kind='hierarchical' needs a model with levels >= 2; this checkpoint has levels={model.levels}"
+                " (use planner.kind='flat')"
+            )
+        super().__init__(cfg, model)
+        self.upper_levels = tuple(range(2, model.levels + 1))
+        horizon = cfg.cem.horizon
+        # The rollout step (0-based) at which each upper level's sub-goal is due, within the horizon.
+        self.due_steps = tuple(min(stride, horizon) - 1 for stride in model.strides)
+
+    @torch.inference_mode()
+    def reset(self, goal, seed: int) -> None:
+        super().reset(goal, seed)
+        # Algorithm 1 line 3, once per episode: the goal does not move.
+        self.goal_up = [self.model.lift(self.goal_z1, level, target=True) for level in self.upper_levels]
+
+    def subgoals(self, z1: torch.Tensor) -> list[torch.Tensor]:
+        """Algorithm 1 line 4 at every upper level: [s_2, ..., s_L], each [1, D_l]."""
+        model = self.model
+        return [
+            model.propose_subgoal(model.lift(z1, level), goal, level=level)
+            for level, goal in zip(self.upper_levels, self.goal_up)
+        ]
+
+    def lifted_rollout(self, latents: torch.Tensor) -> torch.Tensor:
+        """The rollout [N, H, D1] seen from the upper levels: [N, 1, D2 (+D3)] at the due steps, or [N, H, ...]."""
+        views = []
+        for level, due in zip(self.upper_levels, self.due_steps):
+            chosen = latents if self.cfg.objective.subgoal_score == "horizon" else latents[:, due : due + 1]
+            views.append(self.model.lift(chosen, level, target=True))
+        return torch.cat(views, -1)
+
+    def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor, RolloutScore]:
+        subgoals = self.subgoals(z1)
+        self.last_subgoal = subgoals[0]
+        target = torch.cat(subgoals, -1)
+        return subgoals[0], lambda latents, actions: self.objective(self.lifted_rollout(latents), target, actions)

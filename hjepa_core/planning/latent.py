@@ -1,0 +1,91 @@
+"""What the flat and hierarchical planners share: a world model, a CEM, and observations only.
+
+A learned planner is built from a model and its config, never from an env. It receives the goal
+observation at `reset` and the last k observations at `act`, both as read-only `ObservationStack`s, so no
+code path leads from it to simulator state (DESIGN: planners that read simulator state are an evaluation
+leak seen in peer projects).
+
+The world model is anything with the planning interface of `hjepa_core.models` (`HJEPA`):
+`levels`, `strides`, `latent_dims`, `action_dim`, `frame_stack`, `encode`, `encode_goal`, `lift`,
+`rollout`, `propose_subgoal`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from hjepa_core.configs.planner import PlannerConfig
+from hjepa_core.planning.cem import CEM
+from hjepa_core.planning.objective import planning_objective
+from hjepa_core.planning.observations import ObservationStack
+
+RolloutScore = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+"""(predicted z1 [N, H, D1], actions [N, H, A]) -> J [N] (Eq. 14, higher is better)."""
+
+
+def model_device(model: Any) -> torch.device:
+    params = getattr(model, "parameters", None)
+    first = next(iter(params()), None) if params else None
+    return first.device if first is not None else torch.device("cpu")
+
+
+def resolve_device(requested: str, model: Any | None) -> torch.device:
+    """`auto` runs the planner where the model lives (CPU when there is no model)."""
+    if requested == "auto":
+        return model_device(model) if model is not None else torch.device("cpu")
+    if requested == "cuda" and not torch.cuda.is_available():
+        raise ValueError("planner.device='cuda' but no CUDA device is available")
+    return torch.device(requested)
+
+
+class LatentPlanner:
+    """Base of the learned planners: subclasses say which conditioning token and target the CEM scores."""
+
+    reads_state = False
+
+    def __init__(self, cfg: PlannerConfig, model: Any) -> None:
+        self.cfg = cfg
+        self.model = model
+        self.device = resolve_device(cfg.device, model)
+        if model_device(model) != self.device:
+            raise ValueError(f"planner.device={cfg.device!r} resolves to {self.device}, the model is on {model_device(model)}")
+        self.cem = CEM(cfg.cem, model.action_dim, self.device)
+        self.goal_z1: torch.Tensor | None = None
+        self.last_subgoal: torch.Tensor | None = None  # the level-2 sub-goal of the last step, if any
+
+    @property
+    def frame_stack(self) -> int:
+        return self.model.frame_stack
+
+    @torch.inference_mode()
+    def reset(self, goal: ObservationStack, seed: int) -> None:
+        """A new episode: embed the goal once with the target encoder (DESIGN science notes), reseed CEM."""
+        self.goal_z1 = self.model.encode_goal(goal.batch(self.device))  # [1, D1]
+        self.last_subgoal = None
+        self.cem.reset(seed)
+
+    @torch.inference_mode()
+    def act(self, history: ObservationStack) -> np.ndarray:
+        if self.goal_z1 is None:
+            raise RuntimeError("call reset(goal, seed) before act()")
+        z1 = self.model.encode(history.batch(self.device))  # [1, D1]
+        token, score_fn = self.scorer(z1)
+        samples = self.cfg.cem.samples
+        z1_n = z1.expand(samples, -1)
+        token_n = token.expand(samples, -1) if token is not None else None
+
+        def score(actions: torch.Tensor) -> torch.Tensor:
+            return score_fn(self.model.rollout(z1_n, actions, token_n), actions)
+
+        return self.cem.plan(score)[0].cpu().numpy().astype(np.float32)
+
+    def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor | None, RolloutScore]:
+        """Return (conditioning token for level 1 [1, D] | None, the score of a rollout)."""
+        raise NotImplementedError
+
+    def objective(self, latents: torch.Tensor, goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return planning_objective(latents, goal, actions, self.cfg.objective)

@@ -1,0 +1,71 @@
+"""A hand-written world model with the planning interface of `hjepa_core.models.HJEPA`, for testing planner
+logic (a test double, never used by the product).
+
+Its latent is the end-effector position read from the last proprio frame (scaled), its level-1 dynamics
+are the env's exact kinematics (z' = z + max_step * a[:3], clipped to the workspace), the lifts are fixed
+invertible linear maps, and each upper level proposes the point K env steps of straight travel toward the
+goal. So planning with it on Reach should succeed, and every argument it receives is recorded.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from hjepa_core.configs.env import EnvConfig
+
+SCALE = 10.0  # latent units per metre
+
+
+class KinematicDouble(nn.Module):
+    def __init__(self, env: EnvConfig, levels: int = 2, stride: int = 4, frame_stack: int = 2, step_error: float = 0.0):
+        super().__init__()
+        self.levels = levels
+        self.strides = tuple(stride**level for level in range(1, levels))
+        self.latent_dims = (3,) * levels
+        self.action_dim = 4
+        self.frame_stack = frame_stack
+        self.obs_mode = env.obs_mode
+        self.image_size = env.image_size
+        self.state_dim = 17
+        self.step = SCALE * env.max_step_m * (1.0 + step_error)
+        self.low = SCALE * torch.tensor(env.workspace_low)
+        self.high = SCALE * torch.tensor(env.workspace_high)
+        generator = torch.Generator().manual_seed(0)
+        self.lift_maps = [torch.eye(3) + 0.3 * torch.randn(3, 3, generator=generator) for _ in range(levels - 1)]
+        self.calls: dict[str, list] = {"rollout_subgoal": [], "proposed": [], "lift_target": []}
+
+    def encode(self, obs):
+        return SCALE * obs["proprio"][:, -1, :3].float()
+
+    def encode_goal(self, obs):
+        return self.encode(obs)
+
+    def lift(self, z1, level, target=False):
+        self.calls["lift_target"].append(target)
+        z = z1
+        for m in self.lift_maps[: level - 1]:
+            z = z @ m.T
+        return z
+
+    def unlift(self, z, level):
+        for m in reversed(self.lift_maps[: level - 1]):
+            z = z @ torch.linalg.inv(m).T
+        return z
+
+    def rollout(self, z1, actions, subgoal):
+        self.calls["rollout_subgoal"].append(None if subgoal is None else subgoal.clone())
+        z, out = z1, []
+        for j in range(actions.shape[1]):
+            z = torch.minimum(torch.maximum(z + self.step * actions[:, j, :3], self.low), self.high)
+            out.append(z)
+        return torch.stack(out, 1)
+
+    def propose_subgoal(self, z, z_goal, level=2):
+        here, goal = self.unlift(z, level), self.unlift(z_goal, level)
+        reach = self.step * self.strides[level - 2]
+        gap = goal - here
+        far = gap.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        proposed = self.lift(here + gap * (reach / far).clamp(max=1.0), level, target=True)
+        self.calls["proposed"].append(proposed.clone())
+        return proposed

@@ -1,0 +1,235 @@
+"""Planners: Eq. 14, flat and hierarchical (Algorithm 1) planning with a kinematic test double, the manual MPC
+baseline and its analytical model, the oracle, and bad planner configs."""
+
+import numpy as np
+import pytest
+import torch
+
+from hjepa_core.configs.env import EnvConfig
+from hjepa_core.configs.planner import CEMConfig, ObjectiveConfig, PlannerConfig
+from hjepa_core.configs.seeds import trajectory_seed
+from hjepa_core.envs import make_env
+from hjepa_core.evaluation.episode import FrameBuffer, run_episode
+from hjepa_core.evaluation.evaluate import torch_threads
+from hjepa_core.evaluation.metrics import plan_diversity
+from hjepa_core.planning import (
+    FlatPlanner,
+    HierarchicalPlanner,
+    ManualMPC,
+    ObservationStack,
+    OraclePlanner,
+    TabletopModel,
+    make_planner,
+    planning_objective,
+)
+from tests.core.planning_double import KinematicDouble
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Planning's small batched ops run fastest on one thread; on a shared CPU more can be many times slower."""
+    with torch_threads(1):
+        yield
+
+
+TUNING_DATA_SEED = 7  # planner tests use seeds of the trajectory range, never evaluation seeds
+REACH = EnvConfig(task="reach", obs_mode="state", episode_steps=40)
+PUSH = EnvConfig(task="push", obs_mode="state", episode_steps=100)
+
+
+def test_eq14_objective_matches_a_hand_computation():
+    latents = torch.tensor([[[1.0, 3.0], [2.0, 2.0]]])  # N=1, H=2, D=2
+    goal = torch.tensor([2.0, 2.0])
+    actions = torch.tensor([[[1.0, 0.0], [0.0, 2.0]]])
+    cfg = ObjectiveConfig(discount=0.5, action_penalty=0.1, distance="l1")
+    # d_0 = mean(|1-2|, |3-2|) = 1, d_1 = 0; effort = 1 + 4 = 5
+    assert planning_objective(latents, goal, actions, cfg).item() == pytest.approx(-(1.0 + 0.5 * 0.0) - 0.1 * 5)
+    cfg = cfg.model_copy(update={"distance": "l2"})
+    assert planning_objective(latents, goal, actions, cfg).item() == pytest.approx(-1.0 - 0.5)
+    # a per-candidate goal [N, D] broadcasts over the horizon
+    assert planning_objective(latents, goal[None], actions, cfg).shape == (1,)
+
+
+def _goal_stack(env, k):
+    return ObservationStack.repeat(env.goal_observation(), k)
+
+
+@pytest.mark.parametrize("kind", ["flat", "hierarchical"])
+def test_learned_planners_reach_the_target_with_a_faithful_model(kind):
+    env = make_env(REACH)
+    model = KinematicDouble(REACH, levels=2)
+    planner = make_planner(PlannerConfig(kind=kind), model)
+    log = run_episode(env, planner, seed=trajectory_seed(TUNING_DATA_SEED, 0))
+    assert log.distances[0] > 0.1
+    assert log.successes[-1], f"{kind} ended {log.distances[-1]:.3f} m from the target"
+
+
+def test_hierarchical_planner_passes_the_level2_subgoal_into_level1():
+    env = make_env(REACH)
+    model = KinematicDouble(REACH, levels=2, stride=4)
+    planner = HierarchicalPlanner(PlannerConfig(kind="hierarchical"), model)
+    obs, _ = env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 1))
+    planner.reset(_goal_stack(env, model.frame_stack), seed=0)
+    buffer = FrameBuffer(model.frame_stack)
+    buffer.reset(obs)
+    planner.act(buffer.stack())
+    proposed = model.calls["proposed"][-1]
+    assert torch.equal(planner.last_subgoal, proposed)
+    tokens = model.calls["rollout_subgoal"]
+    assert len(tokens) == planner.cfg.cem.iterations
+    for token in tokens:  # every CEM iteration's rollouts were conditioned on that very sub-goal
+        assert token.shape == (planner.cfg.cem.samples, 3)
+        assert torch.equal(token, proposed.expand_as(token))
+    # and the sub-goal lies K steps of travel toward the goal, not at the goal
+    here = model.encode(buffer.stack().batch())
+    goal = model.encode_goal(_goal_stack(env, model.frame_stack).batch())
+    sub = model.unlift(proposed, 2)
+    assert (sub - here).norm() == pytest.approx(min(model.step * 4, (goal - here).norm().item()), rel=1e-4)
+
+
+def test_hierarchical_scoring_compares_the_lifted_rollout_with_the_subgoal_at_t_plus_k():
+    model = KinematicDouble(REACH, levels=2, stride=4)
+    planner = HierarchicalPlanner(PlannerConfig(kind="hierarchical"), model)
+    latents = torch.randn(5, 8, 3)
+    view = planner.lifted_rollout(latents)
+    assert torch.allclose(view, model.lift(latents[:, 3:4], 2))  # step t+4 of an 8-step rollout
+    horizon_cfg = PlannerConfig(kind="hierarchical", objective={"subgoal_score": "horizon"})
+    assert HierarchicalPlanner(horizon_cfg, model).lifted_rollout(latents).shape == (5, 8, 3)
+    three = KinematicDouble(REACH, levels=3, stride=2)  # strides (2, 4): due at steps t+2 and t+4
+    planner3 = HierarchicalPlanner(PlannerConfig(kind="hierarchical"), three)
+    view3 = planner3.lifted_rollout(latents)
+    assert view3.shape == (5, 1, 6)
+    assert torch.allclose(view3[..., 3:], three.lift(latents[:, 3:4], 3))
+
+
+def test_three_level_planner_uses_both_upper_levels_and_reaches():
+    env = make_env(REACH)
+    model = KinematicDouble(REACH, levels=3, stride=2)
+    planner = make_planner(PlannerConfig(kind="hierarchical"), model)
+    log = run_episode(env, planner, seed=trajectory_seed(TUNING_DATA_SEED, 2))
+    assert log.successes[-1]
+    assert len(model.calls["proposed"]) == 2 * log.steps  # one sub-goal per upper level per step
+
+
+def test_flat_planner_conditions_level1_on_the_final_goal_lifted_by_the_target_lifts():
+    env = make_env(REACH)
+    model = KinematicDouble(REACH, levels=2)
+    env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 3))
+    flat = FlatPlanner(PlannerConfig(kind="flat"), model)
+    flat.reset(_goal_stack(env, model.frame_stack), seed=0)
+    assert model.calls["lift_target"] == [True]
+    flat.act(ObservationStack.repeat(env.goal_observation(), model.frame_stack))
+    token = model.lift(flat.goal_z1, 2)
+    assert model.calls["rollout_subgoal"] and all(torch.equal(t, token.expand_as(t)) for t in model.calls["rollout_subgoal"])
+
+
+def test_hierarchical_planner_embeds_goals_and_scores_rollouts_with_the_target_lifts():
+    env = make_env(REACH)
+    model = KinematicDouble(REACH, levels=2)
+    env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 3))
+    planner = HierarchicalPlanner(PlannerConfig(kind="hierarchical"), model)
+    planner.reset(_goal_stack(env, model.frame_stack), seed=0)
+    assert model.calls["lift_target"] == [True]  # the goal, once per episode
+    model.calls["lift_target"].clear()
+    planner.act(_goal_stack(env, model.frame_stack))
+    iterations = planner.cfg.cem.iterations
+    # the current latent goes through the online lift; the double's proposal and every scored rollout through the target lift
+    assert model.calls["lift_target"] == [False, True] + [True] * iterations
+
+
+def test_different_goals_give_different_plans():
+    env = make_env(REACH)
+    model = KinematicDouble(REACH, levels=2)
+    start, _ = env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 4))
+    goals = []
+    for i in range(5, 9):
+        env.reset(seed=trajectory_seed(TUNING_DATA_SEED, i))
+        goals.append(env.goal_observation())
+    for kind in ("flat", "hierarchical"):
+        planner = make_planner(PlannerConfig(kind=kind), model)
+        firsts = []
+        for goal in goals:
+            planner.reset(ObservationStack.repeat(goal, model.frame_stack), seed=11)
+            firsts.append(planner.act(ObservationStack.repeat(start, model.frame_stack)))
+        assert plan_diversity(firsts) > 0.3, kind
+        # each first action heads toward its own goal
+        for goal, action in zip(goals, firsts):
+            direction = goal["proprio"][:3] - start["proprio"][:3]
+            assert np.dot(direction, action[:3]) > 0
+    blind = make_planner(PlannerConfig(kind="random"))
+    firsts = []
+    for goal in goals:
+        blind.reset(ObservationStack.repeat(goal, 1), seed=11)
+        firsts.append(blind.act(ObservationStack.repeat(start, 1)))
+    assert plan_diversity(firsts) == 0.0  # a goal-blind planner: the probe reports it
+
+
+def test_bad_planner_model_combinations_name_the_field():
+    one_level = KinematicDouble(REACH, levels=1)
+    with pytest.raises(ValueError, match="planner.kind='hierarchical'.*levels=1"):
+        make_planner(PlannerConfig(kind="hierarchical"), one_level)
+    with pytest.raises(ValueError, match="planner.kind='flat'.*checkpoint"):
+        make_planner(PlannerConfig(kind="flat"), None)
+    with pytest.raises(ValueError, match="planner.kind='mpc'.*env"):
+        make_planner(PlannerConfig(kind="mpc"))
+    # a one-level model plans flat with its level-1 goal latent as the token
+    flat = make_planner(PlannerConfig(kind="flat"), one_level)
+    env = make_env(REACH)
+    env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 9))
+    flat.reset(_goal_stack(env, 2), seed=0)
+    flat.act(_goal_stack(env, 2))
+    assert model_token_is_goal(one_level, flat)
+
+
+def model_token_is_goal(model, planner):
+    return all(torch.equal(t, planner.goal_z1.expand_as(t)) for t in model.calls["rollout_subgoal"])
+
+
+def test_analytical_kinematics_match_the_simulator_exactly():
+    env = make_env(REACH)
+    env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 10))
+    model = TabletopModel(env.dynamics_summary(), PlannerConfig().mpc)
+    actions = torch.from_numpy(np.random.default_rng(0).uniform(-1, 1, (1, 30, 4)).astype(np.float32))
+    start = torch.tensor(env.sim_state()["ee_pos"], dtype=torch.float32)
+    predicted, _ = model.rollout(start, None, actions)
+    for t in range(30):
+        env.step(actions[0, t].numpy())
+        np.testing.assert_allclose(predicted[0, t].numpy(), env.sim_state()["ee_pos"], atol=1e-5)
+
+
+def test_contact_model_pushes_the_block_along_the_motion():
+    env = make_env(PUSH)
+    env.reset(seed=0)
+    model = TabletopModel(env.dynamics_summary(), PlannerConfig().mpc)
+    block = torch.tensor([0.0, 0.0, 0.025])
+    ee = torch.tensor([-0.08, 0.0, 0.025])
+    push_right = torch.zeros(1, 6, 4)
+    push_right[..., 0] = 1.0
+    _, blocks = model.rollout(ee, block, push_right)
+    assert blocks[0, -1, 0] > 0.02 and blocks[0, -1, 1].abs() < 1e-6  # moved right, not sideways
+    _, above = model.rollout(torch.tensor([-0.08, 0.0, 0.15]), block, push_right)
+    assert torch.equal(above[0, -1], block)  # passing above the block does not touch it
+
+
+def test_manual_mpc_reaches_the_reach_target_on_a_fixed_seed():
+    env = make_env(REACH)
+    planner = make_planner(PlannerConfig(kind="mpc"), env=REACH)
+    assert isinstance(planner, ManualMPC) and planner.reads_state
+    log = run_episode(env, planner, seed=trajectory_seed(TUNING_DATA_SEED, 0))
+    assert log.successes[-1] and log.distances[-1] < 0.02
+
+
+def test_manual_mpc_pushes_the_block_into_the_goal_on_a_fixed_seed():
+    env = make_env(PUSH)
+    planner = make_planner(PlannerConfig(kind="mpc"), env=PUSH)
+    log = run_episode(env, planner, seed=trajectory_seed(TUNING_DATA_SEED, 1))
+    assert log.distances[0] > 0.1 and log.successes[-1]
+
+
+def test_oracle_plans_with_the_true_simulator_and_is_labelled_an_upper_bound():
+    small = PlannerConfig(kind="oracle", mpc={"cem": CEMConfig(samples=16, elites=4, iterations=2, horizon=5)})
+    planner = make_planner(small, env=REACH)
+    assert isinstance(planner, OraclePlanner) and planner.reads_state and planner.upper_bound
+    env = make_env(REACH.model_copy(update={"episode_steps": 30}))
+    log = run_episode(env, planner, seed=trajectory_seed(TUNING_DATA_SEED, 0))
+    assert log.successes[-1]
