@@ -45,6 +45,15 @@ class Client:
         return cls(api_url or settings.api_url, token)
 
     def request(self, method: str, path: str, **kwargs: Any) -> Any:
+        response = self.response(method, path, **kwargs)
+        if response.status_code == 204:
+            return None
+        if response.headers.get("content-type", "").startswith("application/json"):
+            return response.json()
+        return response.text
+
+    def response(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        """The raw response of a successful request (ApiError otherwise), e.g. for binary content."""
         headers = {**self.headers, **kwargs.pop("headers", {})}
         try:
             response = self.http.request(method, path, headers=headers, **kwargs)
@@ -56,11 +65,7 @@ class Client:
             except ValueError:
                 detail = response.text
             raise ApiError(response.status_code, detail)
-        if response.status_code == 204:
-            return None
-        if response.headers.get("content-type", "").startswith("application/json"):
-            return response.json()
-        return response.text
+        return response
 
     # -- sweeps ---------------------------------------------------------------------------------
     def submit_sweep(self, text: str, fmt: str = "yaml", idempotency_key: str | None = None) -> dict[str, Any]:
@@ -93,6 +98,21 @@ class Client:
 
     def job_log(self, job_id: int) -> str:
         return self.request("GET", f"/jobs/{job_id}/log")
+
+    # -- scaling-law fits ----------------------------------------------------------------------
+    def create_fit(self, request: dict[str, Any]) -> dict[str, Any]:
+        """POST /fits: `request` is a FitRequest (sweep_id and/or runs, target, factors, config)."""
+        return self.request("POST", "/fits", json=request)
+
+    def fit(self, fit_id: int) -> dict[str, Any]:
+        return self.request("GET", f"/fits/{fit_id}")
+
+    def sweep_fit(self, sweep_id: int) -> dict[str, Any]:
+        return self.request("GET", f"/sweeps/{sweep_id}/fit")
+
+    def fit_plot(self, fit_id: int) -> bytes:
+        """The fit's plot as PNG bytes."""
+        return self.response("GET", f"/fits/{fit_id}/plot.png").content
 
     # -- members and tokens ---------------------------------------------------------------------
     def me(self) -> dict[str, Any]:

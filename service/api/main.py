@@ -16,7 +16,7 @@ from fastapi import FastAPI
 from hjepa_core.configs.experiment import ExperimentSpec
 from service.api import errors
 from service.api.limits import BodyLimit
-from service.api.routes import artifacts, health, jobs, runs, sweeps, users
+from service.api.routes import artifacts, fits, health, jobs, runs, sweeps, users
 from service.db import Database
 from service.settings import Settings
 
@@ -53,7 +53,7 @@ def create_app(settings: Settings | None = None, services: Sequence[BackgroundSe
     app.state.db = database
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    for module in (health, users, sweeps, runs, jobs, artifacts):
+    for module in (health, users, sweeps, runs, jobs, artifacts, fits):
         app.include_router(module.router)
 
     def openapi() -> dict:

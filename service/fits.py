@@ -1,0 +1,473 @@
+"""Scaling-law fits over stored runs (issue 7): pick runs, tabulate them, fit Eq. 15, keep the result.
+
+    request = FitRequest(sweep_id=3)               # 1 - success_rate over P, D, L (Eq. 15)
+    stored = create_fit(db, settings, user, request)
+    stored["fit"]["params"]["alpha_P"]             # {"value", "lo", "hi", "identified"}
+
+The table has one row per *succeeded* run of the selection (a sweep, a run filter, or both); runs
+still queued or running, failed or cancelled are left out and counted in `selection`. Columns:
+
+- the target: a metric of the run (its latest value), `success_rate` by default (what the evaluate
+  stage stores, `hjepa_core.evaluation.metrics.summarize_episodes`);
+- the factors, by name:
+  `P`  parameters of the trained model: the run's `params` metric when a stage stored one, else
+       counted from its model config (`hjepa_core.models.parameter_count`, the same count);
+  `D`  trajectories trained on: ceil(data.fraction x data.trajectories) (`prefix_count`);
+  `L`  hierarchy levels built: model.levels, or 1 under ablations.no_level2;
+  `spec.PATH`  a numeric field of the run's spec, e.g. `spec.model.stride`;
+  any other name: a metric of the run;
+- evaluation episodes (the `episodes` metric, else the spec's evaluation.episodes), from which the
+  fitter weighs each run by its information (a rate over 500 episodes counts more than over 20).
+
+Runs whose planner uses no world model (mpc, oracle, random) have no P, D or L; with any of those
+factors they are left out, and counted. The fit, its plot (PNG) and the table are written to the
+artifact store under `fit/{key}` (the key is the content hash of the request and the table), logged
+to MLflow as a "fit" run in the sweep's experiment, and stored as one row of `fits`. MLflow being
+unreachable does not stop the fit: the row says so in `mlflow`. Bad input raises before anything is
+written: UnknownSelection (404), NothingToFit (409), FitRequestError (422, with the field's `loc`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import sqlalchemy as sa
+from pydantic import Field, field_validator, model_validator
+from sqlalchemy.orm import Session
+
+from hjepa_core.configs.base import StrictModel, canonical_json, content_hash
+from hjepa_core.configs.experiment import field_path_error
+from hjepa_core.configs.planner import LEARNED_KINDS
+from hjepa_core.configs.scaling import ScalingFitConfig
+from hjepa_core.scaling import EQ15_FACTORS, EQ15_TRANSFORM, TARGET_TRANSFORMS, FitInputError, fit_scaling_law
+from hjepa_core.scaling.inputs import MAX_FACTORS
+from service import crud
+from service.db import Database
+from service.models import NAME_LENGTH, ExperimentSpecRecord, Fit, Run, Sweep, User
+from service.settings import Settings
+from service.states import RunStatus
+
+SUCCESS_METRIC = "success_rate"  # summarize_episodes: share of episodes ending within the threshold
+EPISODES_METRIC = "episodes"  # summarize_episodes: episodes evaluated
+PARAMS_METRIC = "params"  # a stage may store P itself; otherwise it is counted from the spec
+SPEC_PREFIX = "spec."
+MODEL_FACTORS = frozenset(EQ15_FACTORS)  # factors that only a learned world model has
+EPISODES_COLUMN = "evaluation episodes"  # the weights column handed to the fitter (not a metric name)
+RUN_ID_COLUMN = "run_id"
+
+MAX_ID = 2**31 - 1  # ids are 32-bit integers in both databases
+MAX_BOOTSTRAP = 10_000  # resamples one request may ask for (the fit runs inside the request)
+MAX_FIT_RUNS = 10_000  # runs one fit may use
+MAX_FILTERS = 20
+MAX_SHOWN = 5  # run ids quoted in an error message
+
+FIT_KIND = "fit"  # artifact kind: fit/{key}
+PLOT_FILE = "plot.png"
+FIT_FILE = "fit.json"
+FIT_KEY_LENGTH = 32
+FITS_EXPERIMENT = "hjepa/fits"  # MLflow experiment of fits whose runs span several sweeps
+FIT_RUN_TAG = "hjepa.kind"
+
+
+# -- errors --------------------------------------------------------------------------------------
+
+
+class UnknownSelection(LookupError):
+    """The request names a sweep that does not exist (404)."""
+
+
+class NothingToFit(Exception):
+    """Runs were selected but none has a result yet (409: try again when they finish)."""
+
+
+class FitRequestError(ValueError):
+    """The selected runs cannot be fitted as asked (422); `loc` names the request field."""
+
+    def __init__(self, loc: tuple[str | int, ...], message: str):
+        super().__init__(message)
+        self.loc = loc
+
+
+# -- the request ---------------------------------------------------------------------------------
+
+
+class RunSelection(StrictModel):
+    """Runs picked by their fields, as `GET /runs` filters them; every condition must hold."""
+
+    owner: str | None = Field(None, min_length=1, max_length=64, description="the member who submitted the run")
+    spec: list[str] = Field(default_factory=list, max_length=MAX_FILTERS,
+                            description="PATH=VALUE on the run's spec, e.g. model.preset=nano")
+    metric: list[str] = Field(default_factory=list, max_length=MAX_FILTERS,
+                              description="KEY OP NUMBER on the latest value, e.g. success_rate>=0.1")
+
+
+class FitRequest(StrictModel):
+    """What to fit: which runs (a sweep, a run filter, or both), the target metric, the factors."""
+
+    sweep_id: int | None = Field(None, ge=1, le=MAX_ID, description="fit this sweep's runs")
+    runs: RunSelection | None = Field(None, description="fit the runs matching these filters")
+    target: str = Field(SUCCESS_METRIC, min_length=1, max_length=NAME_LENGTH, description="metric fitted")
+    transform: Literal[tuple(TARGET_TRANSFORMS)] = Field(
+        EQ15_TRANSFORM, description="y = transform(target); Eq. 15 fits 1 - success")
+    factors: list[str] = Field(default_factory=lambda: list(EQ15_FACTORS), min_length=1, max_length=MAX_FACTORS,
+                               description="P, D, L, spec.PATH (a numeric spec field) or a metric name")
+    name: str = Field("", max_length=NAME_LENGTH)
+    config: ScalingFitConfig = Field(default_factory=ScalingFitConfig,
+                                     description="bootstrap resamples, seed, confidence, search settings")
+
+    @model_validator(mode="after")
+    def _selects_runs(self) -> FitRequest:
+        if self.sweep_id is None and self.runs is None:
+            raise ValueError("give sweep_id, runs (a run filter) or both")
+        return self
+
+    @field_validator("factors")
+    @classmethod
+    def _known_factors(cls, factors: list[str]) -> list[str]:
+        for name in factors:
+            if not name or len(name) > NAME_LENGTH:
+                raise ValueError(f"factor names are 1 to {NAME_LENGTH} characters, got {name!r}")
+            if name.startswith(SPEC_PREFIX):
+                problem = field_path_error(name.removeprefix(SPEC_PREFIX))
+                if problem:
+                    raise ValueError(f"factor {name!r}: {problem}")
+        return factors
+
+    @field_validator("config")
+    @classmethod
+    def _bounded_work(cls, config: ScalingFitConfig) -> ScalingFitConfig:
+        if config.n_bootstrap > MAX_BOOTSTRAP:
+            raise ValueError(f"n_bootstrap: at most {MAX_BOOTSTRAP} resamples per request, got {config.n_bootstrap}")
+        return config
+
+
+# -- the table -----------------------------------------------------------------------------------
+
+
+@dataclass
+class RunTable:
+    """The fitter's input: columns by name, one row per run, plus what was left out and why."""
+
+    columns: dict[str, list[float]]
+    run_ids: list[int]
+    selection: dict[str, Any]
+    sweep_ids: list[int]
+
+
+def select_runs(session: Session, request: FitRequest) -> RunTable:
+    """The request's runs, tabulated (see the module doc). Raises before anything is written."""
+    if request.sweep_id is not None and session.get(Sweep, request.sweep_id) is None:
+        raise UnknownSelection(f"sweep {request.sweep_id} not found")
+    conditions = _conditions(session, request)
+    by_status = {status: n for status, n in session.execute(
+        sa.select(Run.status, sa.func.count()).where(*conditions).group_by(Run.status))}
+    matched = sum(by_status.values())
+    if matched == 0:
+        raise FitRequestError(("body", "runs") if request.runs else ("body", "sweep_id"), "no runs match the selection")
+    succeeded = by_status.get(RunStatus.succeeded, 0)
+    if succeeded == 0:
+        waiting = ", ".join(f"{n} {s}" for s, n in sorted(by_status.items()))
+        raise NothingToFit(f"none of the {matched} selected runs has succeeded yet ({waiting})")
+    if succeeded > MAX_FIT_RUNS:
+        raise FitRequestError(("body", "runs"), f"{succeeded} runs selected; one fit takes at most {MAX_FIT_RUNS}")
+    rows = session.execute(sa.select(Run.id, Run.sweep_id, Run.spec_hash)
+                           .where(*conditions, Run.status == RunStatus.succeeded).order_by(Run.id)).all()
+    specs = dict(session.execute(sa.select(ExperimentSpecRecord.spec_hash, ExperimentSpecRecord.spec)
+                                 .where(ExperimentSpecRecord.spec_hash.in_(sorted({r.spec_hash for r in rows})))).all())
+    metrics = crud.latest_metrics(session, [r.id for r in rows])
+    selection = {"matched": matched, "by_status": {str(s): n for s, n in sorted(by_status.items())},
+                 "succeeded": succeeded}
+    if MODEL_FACTORS & set(request.factors):
+        learned = [r for r in rows if _planner_kind(specs[r.spec_hash]) in LEARNED_KINDS]
+        if len(learned) < len(rows):
+            selection["left_out_baselines"] = len(rows) - len(learned)
+            rows = learned
+            if not rows:
+                raise FitRequestError(("body", "factors"), f"factors {sorted(MODEL_FACTORS & set(request.factors))} "
+                                      "need a learned world model; every selected run uses a baseline planner")
+    columns = tabulate(request, [(r.id, specs[r.spec_hash], metrics.get(r.id, {})) for r in rows])
+    selection["used"] = len(rows)
+    return RunTable(columns, [r.id for r in rows], selection, sorted({r.sweep_id for r in rows}))
+
+
+def _planner_kind(spec: dict[str, Any]) -> str | None:
+    planner = spec.get("planner")
+    return planner.get("kind") if isinstance(planner, dict) else None
+
+
+def _conditions(session: Session, request: FitRequest) -> list[sa.ColumnElement[bool]]:
+    runs = request.runs or RunSelection()
+    filters = crud.RunFilters(sweep_id=request.sweep_id, owner=runs.owner, spec=runs.spec, metric=runs.metric)
+    try:
+        return crud.run_conditions(session, filters)
+    except crud.FilterError as error:
+        raise FitRequestError(("body", "runs", error.loc[-1]), str(error)) from None
+
+
+def tabulate(request: FitRequest, runs: Sequence[tuple[int, dict[str, Any], dict[str, float]]]) -> dict[str, list]:
+    """Columns run_id, target, each factor and evaluation episodes for (run id, spec, metrics) rows."""
+    missing = [run_id for run_id, _, metrics in runs if request.target not in metrics]
+    if missing:
+        known = sorted(set().union(*(m.keys() for _, _, m in runs)))
+        raise FitRequestError(("body", "target"), f"target metric {request.target!r} is missing on {len(missing)} of "
+                              f"{len(runs)} runs (ids {_shown(missing)}); the runs have metrics {known}")
+    columns: dict[str, list] = {RUN_ID_COLUMN: [run_id for run_id, _, _ in runs],
+                                request.target: [metrics[request.target] for _, _, metrics in runs]}
+    for index, name in enumerate(request.factors):
+        columns[name] = [factor_value(name, run_id, spec, metrics, index) for run_id, spec, metrics in runs]
+    try:
+        columns[EPISODES_COLUMN] = [episodes(spec, metrics) for _, spec, metrics in runs]
+    except (KeyError, TypeError) as error:
+        raise FitRequestError(("body",), f"a run's spec has no evaluation.episodes ({error})") from None
+    return columns
+
+
+def factor_value(name: str, run_id: int, spec: dict[str, Any], metrics: dict[str, float], index: int = 0) -> float:
+    """One run's value of factor `name` (module doc)."""
+    try:
+        return _factor_value(name, run_id, spec, metrics, index)
+    except (KeyError, TypeError, ValueError) as error:
+        if isinstance(error, FitRequestError):
+            raise
+        raise FitRequestError(("body", "factors", index),
+                              f"factor {name!r} cannot be read from run {run_id}'s spec: {error!r}") from None
+
+
+def _factor_value(name: str, run_id: int, spec: dict[str, Any], metrics: dict[str, float], index: int) -> float:
+    if name == "P":
+        return metrics[PARAMS_METRIC] if PARAMS_METRIC in metrics else float(parameters(spec))
+    if name == "D":
+        return float(trajectories_used(spec))
+    if name == "L":
+        return float(1 if spec["ablations"]["no_level2"] else spec["model"]["levels"])
+    if name.startswith(SPEC_PREFIX):
+        value: Any = spec
+        for part in name.removeprefix(SPEC_PREFIX).split("."):
+            value = value.get(part) if isinstance(value, dict) else None
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise FitRequestError(("body", "factors", index),
+                                  f"factor {name!r} is not a number on run {run_id} (it is {value!r})")
+        return float(value)
+    if name not in metrics:
+        raise FitRequestError(("body", "factors", index),
+                              f"factor {name!r} is neither P, D, L, spec.PATH nor a metric of run {run_id} "
+                              f"(its metrics: {sorted(metrics)})")
+    return metrics[name]
+
+
+def parameters(spec: dict[str, Any]) -> int:
+    """P of the run's model, counted from its config (cached: many runs share a model)."""
+    return _parameter_count(canonical_json(spec["model"]), canonical_json(spec["ablations"]))
+
+
+@functools.lru_cache(maxsize=1024)
+def _parameter_count(model_json: str, ablations_json: str) -> int:
+    from hjepa_core.configs.model import AblationConfig, ModelConfig
+    from hjepa_core.envs import STATE_DIM
+    from hjepa_core.models import parameter_count
+
+    model = ModelConfig.model_validate_json(model_json)
+    if model.obs_mode == "state" and model.state_dim is None:  # the trainer takes it from the data: the env's
+        model = model.model_copy(update={"state_dim": STATE_DIM})
+    return parameter_count(model, AblationConfig.model_validate_json(ablations_json))
+
+
+def trajectories_used(spec: dict[str, Any]) -> int:
+    """D: the prefix of the collection the run trained on."""
+    from hjepa_core.data import prefix_count
+
+    return prefix_count(spec["data"]["fraction"], spec["data"]["trajectories"])
+
+
+def episodes(spec: dict[str, Any], metrics: dict[str, float]) -> float:
+    return float(metrics.get(EPISODES_METRIC, spec["evaluation"]["episodes"]))
+
+
+def _shown(ids: Sequence[int]) -> str:
+    return ", ".join(map(str, ids[:MAX_SHOWN])) + (", ..." if len(ids) > MAX_SHOWN else "")
+
+
+# -- fit, store, log ------------------------------------------------------------------------------
+
+
+def create_fit(db: Database, settings: Settings, user: User, request: FitRequest) -> dict[str, Any]:
+    """Select, fit, plot, write the artifact, log to MLflow, store the row; the stored fit (fit_dict).
+
+    The slow parts run outside any transaction; the row is written last, in one transaction."""
+    from hjepa_core.scaling import plot_fit
+
+    with db.read() as session:
+        table = select_runs(session, request)
+    try:
+        fit = fit_scaling_law(table.columns, request.target, request.factors, transform=request.transform,
+                              episodes=EPISODES_COLUMN, config=request.config)
+    except FitInputError as error:
+        used = table.selection["used"]
+        raise FitRequestError(("body",), f"{error} ({used} succeeded runs of {table.selection['matched']} "
+                              "selected)") from None
+    result = json_safe(fit.to_dict())
+    png = plot_fit(fit)
+    request_doc = request.model_dump(mode="json")
+    key = content_hash({"request": request_doc, "table": table.columns}, length=FIT_KEY_LENGTH)
+    document = {"key": key, "request": request_doc, "fit": result, "run_ids": table.run_ids,
+                "table": table.columns, "selection": table.selection}
+    plot_uri, plot_note = write_artifact(settings, key, document, png)
+    experiment_sweep = request.sweep_id or (table.sweep_ids[0] if len(table.sweep_ids) == 1 else None)
+    mlflow = log_to_mlflow(settings.mlflow_tracking_uri, experiment_sweep, key, user.name, request, result, png)
+    diagnostics = {"key": key, "selection": table.selection, "table": table.columns, "mlflow": mlflow,
+                   "plot": {"note": plot_note} if plot_note else {}}
+    with db.write() as session:
+        if request.sweep_id is not None and session.get(Sweep, request.sweep_id) is None:
+            raise UnknownSelection(f"sweep {request.sweep_id} not found")  # deleted while we fitted
+        row = fit_row(user, request, result, diagnostics, table.run_ids, plot_uri)
+        session.add(row)
+        session.flush()
+        return fit_dict(row, user.name)
+
+
+def fit_row(user: User, request: FitRequest, result: dict[str, Any], diagnostics: dict[str, Any],
+            run_ids: list[int], plot_uri: str | None) -> Fit:
+    """The `fits` row: point estimates in `parameters`, their intervals (and the effects) in
+    `intervals`, everything else the fitter reported plus the table in `diagnostics`."""
+    params = result["params"]
+    rest = {k: v for k, v in result.items() if k not in ("params", "effects")}
+    intervals = {name: {k: v for k, v in est.items() if k != "value"} for name, est in params.items()}
+    return Fit(owner_id=user.id, sweep_id=request.sweep_id, name=request.name, spec=request.model_dump(mode="json"),
+               parameters={name: est["value"] for name, est in params.items()},
+               intervals={"confidence": result["confidence"], "n_bootstrap": result["n_bootstrap"],
+                          "params": intervals, "effects": result["effects"]},
+               diagnostics={"fit": rest, **diagnostics}, run_ids=run_ids, plot_uri=plot_uri)
+
+
+def fit_dict(row: Fit, owner: str) -> dict[str, Any]:
+    """A stored fit as the API returns it; `fit` has the fitter's own shape (`ScalingFit.to_dict()`)."""
+    diagnostics = row.diagnostics
+    intervals = row.intervals
+    params = {name: {"value": value, **intervals["params"][name]} for name, value in row.parameters.items()}
+    return {"id": row.id, "name": row.name, "owner": owner, "sweep_id": row.sweep_id, "created_at": row.created_at,
+            "request": row.spec, "run_ids": row.run_ids,
+            "fit": {**diagnostics["fit"], "params": params, "effects": intervals["effects"]},
+            "selection": diagnostics["selection"], "table": diagnostics["table"], "mlflow": diagnostics["mlflow"],
+            "plot_url": f"/fits/{row.id}/{PLOT_FILE}" if row.plot_uri else None,
+            "plot_note": diagnostics.get("plot", {}).get("note")}
+
+
+def get_fit(session: Session, fit_id: int) -> dict[str, Any] | None:
+    found = session.execute(sa.select(Fit, User.name).join(User, User.id == Fit.owner_id)
+                            .where(Fit.id == fit_id)).first()
+    return None if found is None else fit_dict(*found)
+
+
+def latest_sweep_fit(session: Session, sweep_id: int) -> dict[str, Any] | None:
+    found = session.execute(sa.select(Fit, User.name).join(User, User.id == Fit.owner_id)
+                            .where(Fit.sweep_id == sweep_id).order_by(Fit.id.desc()).limit(1)).first()
+    return None if found is None else fit_dict(*found)
+
+
+def list_fits(session: Session, sweep_id: int | None, limit: int, offset: int) -> tuple[list[dict[str, Any]], int]:
+    conditions = [Fit.sweep_id == sweep_id] if sweep_id is not None else []
+    total = session.scalar(sa.select(sa.func.count()).select_from(Fit).where(*conditions)) or 0
+    rows = session.execute(sa.select(Fit, User.name).join(User, User.id == Fit.owner_id).where(*conditions)
+                           .order_by(Fit.id.desc()).limit(limit).offset(offset)).all()
+    return [fit_dict(row, owner) for row, owner in rows], total
+
+
+def json_safe(value: Any) -> Any:
+    """JSON for every database: non-finite floats become None (PostgreSQL's JSONB refuses NaN)."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_artifact(settings: Settings, key: str, document: dict[str, Any], png: bytes) -> tuple[str | None, str | None]:
+    """Publish plot.png and fit.json under fit/{key}; (the plot's URI, None) or (None, why not)."""
+    import json
+
+    from workers.artifacts import ArtifactError, artifact_key, open_store
+
+    try:
+        store = open_store(settings.artifact_root)
+        akey = artifact_key(FIT_KIND, key)
+        if not store.exists(akey):  # the same request over the same table: the same artifact
+            with store.writer(akey, meta={"stage": FIT_KIND}) as out:
+                (out / PLOT_FILE).write_bytes(png)
+                (out / FIT_FILE).write_text(json.dumps(json_safe(document), sort_keys=True, indent=1, default=str))
+        return f"{store.uri_for(akey)}/{PLOT_FILE}", None
+    except (OSError, ValueError, ArtifactError) as error:
+        return None, f"plot not stored: the artifact root {settings.artifact_root!r} refused it ({error})"
+
+
+def log_to_mlflow(tracking_uri: str, sweep_id: int | None, key: str, owner: str, request: FitRequest,
+                  result: dict[str, Any], png: bytes) -> dict[str, Any]:
+    """A "fit" run in the sweep's MLflow experiment (the request as params, the estimates and
+    diagnostics as metrics, fit.json and plot.png as artifacts). Never raises: an unreachable
+    server gives {"logged": False, "error": ...}."""
+    from mlflow.entities import Metric
+
+    from workers.tracking import (
+        FAIL_FAST_HTTP,
+        client_for,
+        code_version,
+        ensure_run,
+        experiment_for_sweep,
+        flatten_params,
+        log_params_once,
+    )
+
+    for name, value in FAIL_FAST_HTTP.items():
+        os.environ.setdefault(name, value)
+    uri = _absolute_tracking_uri(tracking_uri)
+    try:
+        client = client_for(uri)
+        experiment_id = experiment_for_sweep(client, sweep_id) if sweep_id else _fits_experiment(client)
+        tags = {"sweep": sweep_id or "", "owner": owner, "spec_hash": key, "seed": request.config.seed,
+                "code_version": code_version(), FIT_RUN_TAG: FIT_KIND}
+        run_id = ensure_run(client, experiment_id, f"fit-{key}", tags,
+                            run_name=f"fit {request.target} ~ {' + '.join(request.factors)}")
+        log_params_once(client, run_id, flatten_params(request.model_dump(mode="json")))
+        now = int(time.time() * 1000)
+        values = {name: est["value"] for name, est in result["params"].items()}
+        values |= {name: result[name] for name in ("r2", "r2_unweighted", "rmse", "loo_rmse", "n_points")}
+        client.log_batch(run_id, metrics=[Metric(k, float(v), now, 0) for k, v in values.items() if v is not None])
+        client.log_dict(run_id, result, FIT_FILE)
+        with tempfile.TemporaryDirectory() as tmp:
+            (Path(tmp) / PLOT_FILE).write_bytes(png)
+            client.log_artifact(run_id, str(Path(tmp) / PLOT_FILE))
+        client.set_terminated(run_id, status="FINISHED")
+        return {"logged": True, "tracking_uri": uri, "experiment_id": experiment_id, "run_id": run_id}
+    except Exception as error:  # noqa: BLE001 - MLflow down must not lose the fit
+        return {"logged": False, "tracking_uri": uri, "error": f"MLflow unreachable: {type(error).__name__}: "
+                                                              f"{str(error)[:300]}"}
+
+
+def _fits_experiment(client: Any) -> str:
+    """The experiment of fits over runs of several sweeps (artifacts beside a local store, like a sweep's)."""
+    from workers.tracking import local_artifact_location
+
+    found = client.get_experiment_by_name(FITS_EXPERIMENT)
+    if found is not None:
+        return found.experiment_id
+    location = local_artifact_location(str(client.tracking_uri), FIT_KIND + "s")
+    return client.create_experiment(FITS_EXPERIMENT, artifact_location=location)
+
+
+def _absolute_tracking_uri(uri: str) -> str:
+    """The scheduler's form of a local store's URI (an absolute SQLite path, its folder created)."""
+    prefix = "sqlite:///"
+    if not uri.startswith(prefix):
+        return uri
+    path = Path(uri.removeprefix(prefix)).resolve()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return prefix + path.as_posix()
