@@ -1,0 +1,276 @@
+"""The train stage: `train(spec, dataset, out) -> checkpoint` (DESIGN.md's stage functions).
+
+Pure in its inputs: the same spec, dataset and seed give the same weights on CPU, and a run stopped
+at step n and resumed from its checkpoint reaches the weights of an uninterrupted one. Bad configs —
+a frame size, action size, observation mode or state size that does not match the dataset — fail in
+`check_dataset` before any training, naming the field.
+
+Per step: draw a window batch (`hjepa_core.data.WindowSampler`), compute Eq. 12 (`objective`), one
+AdamW step (mixed precision on CUDA), then the EMA update of the targets (Eq. 8). Every `log_every`
+steps, from step 0, the losses and diagnostics go to the MetricLogger and the collapse detector.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from hjepa_core.configs.model import ModelConfig
+from hjepa_core.configs.train import TrainSpec
+from hjepa_core.data import TrajectoryDataset, WindowSampler, open_dataset
+from hjepa_core.logging import MetricLogger, NullLogger
+from hjepa_core.models.hjepa import HJEPA
+from hjepa_core.training.checkpoint import (
+    FINAL_NAME,
+    periodic_name,
+    read_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from hjepa_core.training.collapse import CollapseDetector
+from hjepa_core.training.ema import ema_momentum, ema_update
+from hjepa_core.training.metrics import dimension_std, rankme, sensitivity
+from hjepa_core.training.objective import BatchLosses, compute_losses
+
+PIXELS, STATE, PROPRIO = "pixels", "state", "proprio"
+
+
+# ---------------------------------------------------------------- set-up
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("train.device: 'cuda' was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def dataset_metadata(dataset: TrajectoryDataset) -> dict[str, Any]:
+    """What a checkpoint records about its training data (planners check their env against it)."""
+    manifest = dataset.manifest
+    env = manifest.spec.env if manifest is not None else None
+    return {
+        "task": env.task if env is not None else None,
+        "obs_mode": PIXELS if PIXELS in dataset.obs_keys else STATE,
+        "image_size": dataset.image_size,
+        "action_dim": dataset.action_dim,
+        "proprio_dim": int(dataset.observations[PROPRIO].shape[-1]),
+        "state_dim": int(dataset.observations[STATE].shape[-1]) if STATE in dataset.observations else None,
+        "episode_steps": dataset.episode_steps,
+        "trajectories": dataset.num_trajectories,
+        "dataset_hash": manifest.dataset_hash if manifest is not None else None,
+    }
+
+
+def input_statistics(dataset: TrajectoryDataset) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """Per-dimension mean and std of the low-dimensional inputs (proprio, state) over the dataset."""
+    stats = {}
+    for key in (PROPRIO, STATE):
+        if key in dataset.observations:
+            values = torch.from_numpy(dataset.observations[key]).flatten(0, -2).double()
+            stats[key] = (values.mean(0).float(), values.std(0).float())
+    return stats
+
+
+def check_dataset(model: ModelConfig, dataset: TrajectoryDataset) -> ModelConfig:
+    """The model config that trains on `dataset`, or a ValueError naming the mismatched field.
+    In state mode an unset `state_dim` is taken from the dataset."""
+    meta = dataset_metadata(dataset)
+    fields = ["obs_mode", "action_dim", "proprio_dim"]
+    if model.obs_mode == PIXELS:
+        fields.append("image_size")
+    elif model.state_dim is not None:
+        fields.append("state_dim")
+    for field in fields:
+        if getattr(model, field) != meta[field]:
+            raise ValueError(
+                f"model.{field}: the model expects {getattr(model, field)!r}, the dataset has {meta[field]!r}"
+            )
+    if model.obs_mode == STATE and model.state_dim is None:
+        return model.model_copy(update={"state_dim": meta["state_dim"]})
+    return model
+
+
+# ---------------------------------------------------------------- the loop
+
+
+class Trainer:
+    """One training run in memory: model, optimizer, sampler, detector; `step()` advances it by one."""
+
+    def __init__(self, spec: TrainSpec, dataset: TrajectoryDataset, logger: MetricLogger | None = None) -> None:
+        self.spec = spec
+        self.cfg = spec.train
+        self.logger = logger or NullLogger()
+        self.dataset_info = dataset_metadata(dataset)
+        self.model_config = check_dataset(spec.model, dataset)
+        self.device = resolve_device(self.cfg.device)
+        seed_everything(spec.seed)
+        self.sampler = WindowSampler(
+            dataset,
+            frame_stack=self.model_config.frame_stack,
+            horizon=spec.window_horizon,
+            goal_min_offset=spec.goal_min_offset,
+            seed=spec.seed,
+            batch_size=self.cfg.batch_size,
+        )
+        self.model = HJEPA(self.model_config, spec.ablations)
+        self.model.set_input_statistics(input_statistics(dataset))
+        self.model.to(self.device)
+        self.optimizer = torch.optim.AdamW(
+            self.model.online_parameters(), lr=self.cfg.lr, betas=self.cfg.betas, weight_decay=self.cfg.weight_decay
+        )
+        cuda = self.device.type == "cuda"
+        self.amp_dtype = torch.bfloat16 if cuda and torch.cuda.is_bf16_supported() else torch.float16
+        self.use_amp = cuda and self.cfg.amp
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp and self.amp_dtype == torch.float16)
+        self.detector = CollapseDetector(self.cfg.collapse)
+        self.step_count = 0  # optimizer steps done
+        self.last_metrics: dict[str, float] = {}
+
+    # -- one step
+
+    def learning_rate(self, step: int) -> float:
+        warmup = self.cfg.warmup_steps
+        return self.cfg.lr * min(1.0, (step + 1) / warmup) if warmup else self.cfg.lr
+
+    def next_batch(self) -> dict[str, torch.Tensor]:
+        return {k: v.to(self.device, non_blocking=True) for k, v in self.sampler.sample().items()}
+
+    def optimize(self, batch: dict[str, torch.Tensor]) -> BatchLosses:
+        """Eq. 12 on `batch`, one AdamW step and the EMA update (Eq. 8) at the current step."""
+        step = self.step_count
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate(step)
+        autocast = torch.autocast("cuda", dtype=self.amp_dtype) if self.use_amp else contextlib.nullcontext()
+        with autocast:
+            losses = compute_losses(self.model, batch, self.cfg)
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(losses.loss).backward()
+        if self.cfg.grad_clip_norm is not None:
+            self.scaler.unscale_(self.optimizer)
+            torch.nn.utils.clip_grad_norm_(self.model.online_parameters(), self.cfg.grad_clip_norm)
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        momentum = ema_momentum(step, self.cfg.steps, self.cfg.ema_momentum, self.cfg.ema_momentum_end)
+        for target, online in self.model.ema_pairs():
+            ema_update(target, online, momentum)
+        self.step_count += 1
+        return losses
+
+    def step(self) -> dict[str, float] | None:
+        """Draw a batch and optimise; returns the logged metrics on logging steps, else None."""
+        step = self.step_count
+        losses = self.optimize(self.next_batch())
+        if step % self.cfg.log_every:
+            return None
+        metrics = self.diagnostics(losses, step)
+        self.logger.log_metrics(metrics, step)
+        self.last_metrics = metrics
+        return metrics
+
+    def diagnostics(self, losses: BatchLosses, step: int) -> dict[str, float]:
+        metrics = {name: float(value) for name, value in losses.terms.items()}
+        stds, ranks = [], []
+        for level, z in losses.latents.items():
+            std_mean, std_min = dimension_std(z)
+            rank = rankme(z)
+            metrics.update({f"std_mean_l{level}": std_mean, f"std_min_l{level}": std_min, f"rankme_l{level}": rank})
+            stds.append(std_mean)
+            ranks.append(rank)
+        for name, (predict, inputs) in losses.probes.items():
+            metrics[f"{name}_sensitivity"] = sensitivity(predict, inputs)
+        metrics["lr"] = self.learning_rate(step)
+        metrics["ema_momentum"] = ema_momentum(step, self.cfg.steps, self.cfg.ema_momentum, self.cfg.ema_momentum_end)
+        metrics["collapsed"] = float(self.detector.update(step, min(stds), min(ranks)))
+        return metrics
+
+    # -- state
+
+    def payload(self) -> dict[str, Any]:
+        return {
+            "spec": self.spec.model_dump(mode="json"),
+            "model_config": self.model_config.model_dump(mode="json"),
+            "dataset": self.dataset_info,
+            "step": self.step_count,
+            "collapsed": self.detector.collapsed,
+            "metrics": self.last_metrics,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scaler": self.scaler.state_dict(),
+            "sampler": self.sampler.state_dict(),
+            "collapse": self.detector.state_dict(),
+            "rng": rng_state(),
+        }
+
+    def resume(self, payload: dict[str, Any]) -> None:
+        saved = TrainSpec.model_validate(payload["spec"])
+        if saved.content_hash() != self.spec.content_hash():
+            raise ValueError("resume_from: the checkpoint was trained with a different TrainSpec")
+        if payload["dataset"]["dataset_hash"] != self.dataset_info["dataset_hash"]:
+            raise ValueError("resume_from: the checkpoint was trained on a different dataset")
+        self.model.load_state_dict(payload["model"])
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.scaler.load_state_dict(payload["scaler"])
+        self.sampler.load_state_dict(payload["sampler"])
+        self.detector.load_state_dict(payload["collapse"])
+        set_rng_state(payload["rng"])
+        self.step_count = int(payload["step"])
+        self.last_metrics = dict(payload.get("metrics", {}))
+
+
+# ---------------------------------------------------------------- the stage function
+
+
+def train(
+    spec: TrainSpec,
+    dataset: Path,
+    out: Path,
+    resume_from: Path | None = None,
+    logger: MetricLogger | None = None,
+    progress: bool = False,
+    stop_after: int | None = None,
+) -> Path:
+    """Train `spec` on the stored dataset at `dataset`; returns the final checkpoint's path.
+
+    Writes `out/ckpt-STEP.pt` every `checkpoint_every` steps and `out/final.pt` at the end (also when
+    the collapse detector stops the run early; the checkpoint then says `collapsed`). `stop_after=n`
+    stops after n steps and returns `out/ckpt-n.pt` instead, from which `resume_from` continues.
+    """
+    trainer = Trainer(spec, open_dataset(Path(dataset), spec.data_fraction), logger)  # checks come first
+    if resume_from is not None:
+        trainer.resume(read_checkpoint(resume_from))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    total = spec.train.steps if stop_after is None else min(stop_after, spec.train.steps)
+    bar = tqdm(total=total, initial=trainer.step_count, disable=not progress, desc="train", dynamic_ncols=True)
+    with bar:
+        while trainer.step_count < total and not trainer.detector.should_stop:
+            metrics = trainer.step()
+            bar.update(1)
+            if metrics is not None:
+                bar.set_postfix(progress_fields(metrics), refresh=False)
+            if trainer.step_count % spec.train.checkpoint_every == 0:
+                save_checkpoint(out / periodic_name(trainer.step_count), trainer.payload())
+    if trainer.step_count < spec.train.steps and not trainer.detector.should_stop:
+        return save_checkpoint(out / periodic_name(trainer.step_count), trainer.payload())
+    return save_checkpoint(out / FINAL_NAME, trainer.payload())
+
+
+def progress_fields(metrics: dict[str, float]) -> dict[str, str]:
+    """The progress bar's postfix: losses and RankMe."""
+    keys = ["loss", "pred_l1", "pred_l1_rollout", "pred_l2", "pred_l3", "var", "rankme_l1", "rankme_l2"]
+    return {k: f"{metrics[k]:.3g}" for k in keys if k in metrics}
