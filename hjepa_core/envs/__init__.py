@@ -2,14 +2,20 @@
 
 Importing this package registers `hjepa/Reach-v0` and `hjepa/Push-v0`; keyword arguments of
 `gymnasium.make` are EnvConfig fields (`gymnasium.make("hjepa/Push-v0", obs_mode="state")`).
-Set `MUJOCO_GL=egl` before rendering headless. Layouts and action semantics: tabletop.py.
+Rendering is headless: `MUJOCO_GL` defaults to `egl` (set it before this import to choose
+another backend). Layouts and action semantics: tabletop.py.
 """
 
 from __future__ import annotations
 
-import gymnasium as gym
+import os
 
-from hjepa_core.configs.env import EnvConfig
+# MuJoCo picks its GL backend at import time; these envs always render offscreen, so EGL unless told.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym  # noqa: E402
+
+from hjepa_core.configs.env import EnvConfig  # noqa: E402
 from hjepa_core.envs.push import PushEnv
 from hjepa_core.envs.reach import ReachEnv
 from hjepa_core.envs.tabletop import (
