@@ -147,4 +147,8 @@ def prepare_data(
                 f"information weights need a rate in [0, 1]; target {target!r} (transform {transform!r}) is not"
             )
         w = information_weights(y, n_episodes, rate_floor)
+    if np.unique(y).size < 2:
+        # A constant target (say success 0 in every run) has nothing for a law to explain; a fit would
+        # read exponents out of noise-free flatness.
+        raise FitInputError(f"target {target!r} does not vary (every run has {y[0]:g}); there is nothing to fit")
     return FitData(factors=factors, x=x, y=y, weights=w / w.mean(), target=target, transform=transform)

@@ -190,7 +190,8 @@ def format_fit_dict(d: dict[str, Any]) -> str:
     conv = d["convergence"]
     lines += [
         "",
-        f"R^2 {d['r2']:.4f} (unweighted {d['r2_unweighted']:.4f})   rmse {d['rmse']:.4g}   "
+        f"R^2 {_fmt(d['r2'], 0).strip()} (unweighted {_fmt(d['r2_unweighted'], 0).strip()})   "
+        f"rmse {_fmt(d['rmse'], 0).strip()}   "
         f"leave-one-out rmse {_fmt(d['loo_rmse'], 0).strip()}",
         f"converged: {'yes' if conv['converged'] else 'NO'} ({conv['n_at_best']}/{conv['n_starts']} starts reach "
         f"the best objective; refits converged: bootstrap {_share(conv['bootstrap_converged_fraction'])}, "

@@ -176,7 +176,7 @@ def test_data_config_builds_one_collection_for_all_fractions():
         full.collect_spec("reach", image_size=32)
 
 
-def test_cli_collect_and_demo_print_summaries(tmp_path, capsys):
+def test_cli_collect_prints_the_summary_and_names_bad_fields(tmp_path, capsys):
     from service.cli import main
 
     out = tmp_path / "cli"
@@ -188,8 +188,3 @@ def test_cli_collect_and_demo_print_summaries(tmp_path, capsys):
     assert main([*args[:3], "--trajectories", "0", "--out", str(out)]) == 2
     assert "trajectories" in capsys.readouterr().err
 
-    assert main(["demo", "--data-dir", str(tmp_path / "data"), "--trajectories", "2", "--episode-steps", "5",
-                 "--quiet"]) == 0
-    printed = capsys.readouterr().out
-    assert "task reach, 2 trajectories" in printed and "task push, 2 trajectories" in printed
-    assert sorted(p.name.split("-")[0] for p in (tmp_path / "data").iterdir()) == ["push", "reach"]

@@ -118,3 +118,10 @@ def test_errors_are_value_errors():
 def test_config_rejects_bad_fields(field, value):
     with pytest.raises(ValidationError, match=field):
         ScalingFitConfig(**{field: value})
+
+
+def test_a_constant_target_is_refused_not_fitted():
+    # Success 0 in every run (the demo's tiny CPU runs) must not yield exponents read out of noise.
+    table = {"success": [0.0] * 12, "P": [1e5, 1e6, 1e7] * 4, "D": [10, 20, 40, 80] * 3}
+    with pytest.raises(FitInputError, match="target 'success' does not vary"):
+        _fit(table, transform="1-x")
