@@ -41,7 +41,8 @@ import threading
 import time
 import uuid
 from collections import defaultdict
-from collections.abc import Callable, Collection
+from collections.abc import Collection
+from concurrent import futures
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -76,7 +77,7 @@ SQLITE_PREFIX = "sqlite:///"
 HEARTBEATS_PER_LEASE = 3  # renew a lease this many times per lease period
 MIN_HEARTBEAT_S = 0.5
 RESOURCE_EPSILON = 1e-6  # float slack when comparing free resources with a job's request
-PREPARING_WAIT_S = 0.05  # how long one turn waits on Ray while MLflow runs are being prepared
+PREPARING_WAIT_S = 0.05  # how long one turn waits for a job's MLflow runs before looking at Ray again
 CLUSTER_REFRESH_S = 10.0  # how often the cluster's total resources are read again (nodes join and leave)
 # (queue resource field, Ray resource name, Ray units per queue unit)
 RAY_RESOURCES = (("num_cpus", "CPU", 1), ("num_gpus", "GPU", 1), ("memory_mb", "memory", MIB))
@@ -94,6 +95,9 @@ class SchedulerConfig(BaseSettings):
                                        "re-adopt its jobs at once. Default: unique per process")
     poll_seconds: float = Field(0.5, gt=0, description="how often an idle scheduler looks for new jobs")
     max_claim: int = Field(16, ge=1, description="most jobs claimed in one turn")
+    claim_ahead: float = Field(1.0, ge=0, le=10,
+                               description="claim up to this much of the cluster's capacity beyond it, so Ray has "
+                                           "the next tasks queued when running ones finish (0: exactly the capacity)")
     mlflow_retry_seconds: float = Field(30.0, ge=0, description="after an MLflow failure, leave it alone this long")
     tracking_threads: int = Field(4, ge=1, description="threads that create and end MLflow runs")
     requeue_every_seconds: float = Field(1.0, gt=0, description="how often expired leases are returned to the queue")
@@ -229,7 +233,10 @@ class RunTracking:
         log.warning("MLflow unavailable (%s); stages run untracked for %.0f s", self.last_error, self.retry_s)
 
     def close(self) -> None:
+        """Stop the pool (MLflow runs not yet created are left to the next scheduler), then end
+        the MLflow runs of runs that finished meanwhile."""
         self.pool.shutdown(wait=True, cancel_futures=True)
+        self._finish_pending()
 
 
 def run_name(sweep_name: str, cell: int, params: dict[str, Any], seed: int) -> str:
@@ -287,6 +294,7 @@ class Scheduler:
         self._ready = False
         self._last_requeue = 0.0
         self._last_heartbeat = 0.0
+        self._next_claim = 0.0  # no claim before this (monotonic time); see _claim
         self._resources_cache: tuple[float, dict[str, float]] = (0.0, {})
         self.queue: JobQueue
         self.tracking: RunTracking
@@ -356,12 +364,6 @@ class Scheduler:
         with self.db.read() as session:
             return not session.scalar(sa.select(sa.exists().where(Job.status.in_(JOB_LIVE))))
 
-    @property
-    def in_flight(self) -> list[int]:
-        """Ids of the jobs this scheduler is running."""
-        with self._lock:
-            return sorted(self._flights)
-
     # -- the loop -------------------------------------------------------------------------------
     def _loop(self) -> None:
         while not self._stop.is_set():
@@ -374,6 +376,7 @@ class Scheduler:
     def tick(self, wait_s: float = 0.0) -> None:
         """One turn: requeue expired leases, claim and dispatch, then wait up to `wait_s` for Ray
         tasks and record what finished."""
+        self._prepare(None, None)
         now = time.monotonic()
         if now - self._last_requeue >= self.config.requeue_every_seconds:
             self._last_requeue = now
@@ -387,11 +390,18 @@ class Scheduler:
         self.tracking.retry_pending()
 
     def _claim(self) -> None:
-        free = self._free_resources()
-        if free["num_cpus"] <= RESOURCE_EPSILON and free.get("num_gpus", 0) <= RESOURCE_EPSILON:
+        """Claim what fits. After a claim that found nothing, the next waits for a job of ours to
+        finish (which may release dependants) or for the poll interval (new sweeps, retries)."""
+        if time.monotonic() < self._next_claim:
             return
-        for job in self.queue.claim(self.worker_id, n=self.config.max_claim, resources=free):
+        free = self._free_resources()
+        if free["num_cpus"] <= RESOURCE_EPSILON and free["num_gpus"] <= RESOURCE_EPSILON:
+            return
+        claimed = self.queue.claim(self.worker_id, n=self.config.max_claim, resources=free)
+        for job in claimed:
             self._add(job)
+        if not claimed:
+            self._next_claim = time.monotonic() + self.config.poll_seconds
 
     def _add(self, job: ClaimedJob) -> None:
         flight = InFlight(job=job, tracking_future=self.tracking.prepare(job.run_ids))
@@ -413,14 +423,20 @@ class Scheduler:
             log.info("re-adopted jobs %s leased to %s", [t.id for t in tickets], self.worker_id)
 
     def _free_resources(self) -> dict[str, float]:
-        """The cluster's capacity less what this scheduler's jobs hold. (Not Ray's momentary
-        `available_resources`, which lags behind finished tasks; a second scheduler on the same
-        cluster may therefore over-claim, and Ray queues its tasks until resources free up.)"""
+        """What this scheduler may still claim: the cluster's capacity times (1 + claim_ahead) less
+        what its jobs hold, and never more than the whole cluster at once (so no claimed job is
+        too big for it). Not Ray's momentary `available_resources`, which lags behind finished
+        tasks; a second scheduler on the same cluster may therefore over-claim, and Ray queues
+        its tasks until resources free up."""
         total = self._cluster_resources()
         with self._lock:
             held = {name: sum(f.job.resources.get(name, 0) for f in self._flights.values()) for name in RESOURCE_FIELDS}
-        return {name: max(0.0, total.get(ray_name, 0) / scale - held[name] + RESOURCE_EPSILON)
-                for name, ray_name, scale in RAY_RESOURCES}
+        free = {}
+        for name, ray_name, scale in RAY_RESOURCES:
+            capacity = total.get(ray_name, 0) / scale
+            room = capacity * (1 + self.config.claim_ahead) - held[name]
+            free[name] = max(0.0, min(capacity, room) + RESOURCE_EPSILON)
+        return free
 
     def _cluster_resources(self) -> dict[str, float]:
         stamp, total = self._resources_cache
@@ -464,15 +480,20 @@ class Scheduler:
             self._owner_of.update({ref: job.id for ref in refs})
 
     def _collect(self, wait_s: float) -> None:
-        """Wait up to `wait_s` for any task, then take in every task that finished."""
+        """Wait up to `wait_s` for any task, then take in every task that finished. While jobs are
+        being prepared, wait for those instead (briefly), so they are dispatched at once."""
         with self._lock:
             refs = list(self._owner_of)
-            preparing = any(f.phase == Phase.preparing for f in self._flights.values())
-        timeout = PREPARING_WAIT_S if preparing else wait_s
+            preparing = [f.tracking_future for f in self._flights.values() if f.phase == Phase.preparing]
+        if preparing:
+            futures.wait(preparing, timeout=PREPARING_WAIT_S, return_when=futures.FIRST_COMPLETED)
+            wait_s = 0.0
         if not refs:
-            self._stop.wait(timeout)
+            if not preparing:
+                self._stop.wait(wait_s)
             return
-        ray.wait(refs, num_returns=1, timeout=timeout, fetch_local=False)
+        if wait_s:
+            ray.wait(refs, num_returns=1, timeout=wait_s, fetch_local=False)
         done, _ = ray.wait(refs, num_returns=len(refs), timeout=0, fetch_local=False)
         by_job: dict[int, list[ray.ObjectRef]] = defaultdict(list)
         with self._lock:
@@ -554,6 +575,7 @@ class Scheduler:
     def _remove(self, flight: InFlight) -> None:
         with self._lock:
             self._flights.pop(flight.job.id, None)
+        self._next_claim = 0.0  # capacity freed, and dependants may be ready
 
     # -- leases ---------------------------------------------------------------------------------
     @property
@@ -587,16 +609,3 @@ def upstream_key(job: ClaimedJob, stage: Stage) -> str:
         return job.upstream[stage.value]["key"]
     except KeyError:
         raise ValueError(f"job {job.id} ({job.stage}) has no upstream {stage} job") from None
-
-
-def run_scheduler(db: Database, settings: Settings, config: SchedulerConfig | None = None,
-                  until: Callable[[], bool] | None = None) -> Scheduler:
-    """Start a scheduler and block until `until()` is true (default: forever, e.g. until Ctrl-C)."""
-    scheduler = Scheduler(db, settings, config)
-    scheduler.start()
-    try:
-        while not (until and until()):
-            time.sleep(scheduler.config.poll_seconds)
-    finally:
-        scheduler.stop()
-    return scheduler

@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# Every command that renders does so offscreen; MuJoCo reads this when it is first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -20,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fit": ("service.cli.fit", "fit the scaling law (Eq. 15) to a CSV or a sweep"),
     "bench": ("service.cli.bench", "run a benchmark and print JSON"),
     "serve": ("service.cli.serve", "migrate the database and run the API (+ scheduler)"),
+    "scheduler": ("service.cli.scheduler", "run a scheduler alone: claim jobs and run them on Ray"),
     "submit": ("service.cli.submit", "submit a sweep spec (YAML or JSON) to the API"),
     "status": ("service.cli.status", "progress bars of a sweep"),
     "runs": ("service.cli.runs", "list runs with filters (sweep, status, spec fields, metrics)"),

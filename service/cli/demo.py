@@ -1,60 +1,404 @@
-"""`hjepa demo`: the embedded demo, end to end on this machine.
+"""`hjepa demo`: the whole service, embedded, end to end on this machine.
 
-For now it collects a small Reach and a small Push dataset into the local data dir
-(`$HJEPA_DATA_DIR/data`, default `./.hjepa/data`) and prints their summaries. The demo is a list
-of steps (`STEPS`) run in order over one shared `DemoContext`; later issues append steps
-(train, evaluate, fit) that read what earlier ones left in the context.
+Everything lives under the data dir (`--data-dir`, else HJEPA_DATA_DIR, else ./.hjepa): the SQLite
+database, a local MLflow store and the artifact folder; Ray runs locally. The demo
+
+1. migrates the database, starts a local Ray and serves the real API (uvicorn on a free port of
+   127.0.0.1) with the scheduler beside it, exactly as `hjepa serve` composes them;
+2. creates the member `demo` and a token, and submits the shipped sweeps (`examples/demo_sweep.yaml`,
+   `demo_sweep_flat.yaml`, `demo_reach.yaml`) over HTTP, each under an Idempotency-Key, so running
+   the demo again on the same data dir shows the same sweeps instead of repeating them;
+3. shows progress per stage (distinct jobs succeeded of all the demo needs) until every run is done;
+4. prints a results table (success per cell, mean ± σ over seeds), fits the scaling law (Eq. 15)
+   over the Push runs with factors P (trainable parameters of the model the run trained, counted by
+   `hjepa_core.models.parameter_count` from its spec: the train result does not carry it), D
+   (trajectories used: ceil(fraction x trajectories)) and L (levels), and prints the command that
+   opens the MLflow UI on the runs.
+
+The demo is a list of steps (`STEPS`) run in order over one shared `DemoContext`.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
+import math
+import socket
+import sys
+import threading
+import time
+from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from hjepa_core.configs.data import DataConfig
-from hjepa_core.data import Manifest, collect, dataset_dir, default_data_root, summary
+from hjepa_core.configs.experiment import SweepSpec
 
-DEMO_TASKS = ("reach", "push")
-DEMO_TRAJECTORIES = 20  # per task: a couple of seconds of collection each
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+DEMO_SWEEPS = ("demo_sweep.yaml", "demo_sweep_flat.yaml", "demo_reach.yaml")
+DEMO_MEMBER = "demo"
+FIT_TASK = "push"  # the scaling fit is over one task's runs
+FIT_FACTORS = ("P", "D", "L")
+DEFAULT_TIMEOUT_S = 3600.0
+POLL_S = 1.0
+SERVER_START_TIMEOUT_S = 60.0
+STAGE_ORDER = ("collect", "train", "evaluate")
+EXIT_INCOMPLETE = 1
+
+
+@dataclass
+class DemoSweep:
+    path: Path
+    spec: SweepSpec
+    sweep_id: int | None = None
+
+
+@dataclass
+class RunRow:
+    """One run's outcome, as the results table and the fit read it."""
+
+    sweep: str
+    cell: int
+    params: dict[str, Any]
+    seed: int
+    status: str
+    task: str
+    success: float | None
+    episodes: float | None
+    P: int
+    D: int
+    L: int
 
 
 @dataclass
 class DemoContext:
-    """What the demo steps share: settings, and the outputs earlier steps produced."""
+    """What the steps share: settings, the running service, the sweeps and their results."""
 
-    data_root: Path
-    data: DataConfig
+    settings: Any
+    sweeps: list[DemoSweep]
+    timeout: float = DEFAULT_TIMEOUT_S
     progress: bool = True
-    datasets: dict[str, Path] = field(default_factory=dict)  # task -> dataset dir
-    manifests: dict[str, Manifest] = field(default_factory=dict)  # task -> manifest
+    started: float = field(default_factory=time.monotonic)
+    db: Any = None
+    client: Any = None
+    services: list[Callable[[], None]] = field(default_factory=list)  # stoppers, last started first
+    finished: bool = False
+    rows: list[RunRow] = field(default_factory=list)
+
+    @property
+    def sweep_ids(self) -> list[int]:
+        return [s.sweep_id for s in self.sweeps if s.sweep_id is not None]
 
 
-def collect_datasets(ctx: DemoContext) -> None:
-    """Collect (or reuse) one dataset per demo task and print its summary."""
-    for task in DEMO_TASKS:
-        spec = ctx.data.collect_spec(task)
-        out = dataset_dir(ctx.data_root, spec)
-        manifest = collect(spec, out, progress=ctx.progress)
-        ctx.datasets[task], ctx.manifests[task] = out, manifest
-        print(summary(manifest, out))
+# -- steps ---------------------------------------------------------------------------------------
+
+def describe_sizing(ctx: DemoContext) -> None:
+    """Say honestly what is being run: read from the sweep files, not written here."""
+    print(f"hjepa demo: data dir {ctx.settings.data_dir.resolve()}")
+    for sweep in ctx.sweeps:
+        base, spec = sweep.spec.base, sweep.spec
+        grid = ", ".join(f"{path} {values}" for path, values in spec.grid.items()) or "no grid"
+        print(f"  {sweep.path.name}: {spec.name}, {spec.size} runs ({grid}; seeds {spec.seeds}), task {base.task}, "
+              f"{base.model.levels} level(s), planner {base.planner.kind}")
+    base = ctx.sweeps[0].spec.base
+    print(f"  sizing: tiny CPU runs: {base.data.trajectories} trajectories of {base.data.episode_steps} steps at "
+          f"{base.data.image_size}x{base.data.image_size} {base.data.obs_mode}, {base.train.steps} training steps "
+          f"(batch {base.train.batch_size}), {base.evaluation.episodes} evaluation episodes per run, CPU model presets "
+          f"(their parameter counts P are in the table below).")
+    print("  At this scale success rates say little about H-JEPA itself; the demo shows the service doing the "
+          "whole job: collection, training, closed-loop evaluation, tracking and the scaling fit.")
 
 
-STEPS: list[Callable[[DemoContext], None]] = [collect_datasets]
+def start_service(ctx: DemoContext) -> None:
+    """Migrate, start Ray, serve the API with the scheduler beside it, and log in as the demo member."""
+    from service.api.main import create_app
+    from service.client import Client
+    from service.db import Database, upgrade
+    from service.scheduler import Scheduler
+    from workers.ray_runtime import init_ray, shutdown_ray
 
+    settings = ctx.settings
+    upgrade(settings.database_url)
+    ctx.db = Database(settings.database_url)
+    ctx.services.append(ctx.db.dispose)
+    init_ray(settings.ray_address, log_to_driver=False)  # in the main thread, before the server's lifespan
+    ctx.services.append(shutdown_ray)
+    token = demo_token(ctx.db)
+    app = create_app(settings, services=[Scheduler(settings=settings)], db=ctx.db)
+    url, stop = serve_in_thread(app)
+    ctx.services.append(stop)
+    ctx.client = Client(url, token)
+    print(f"API at {url} (member {DEMO_MEMBER!r}; while the demo runs: "
+          f"HJEPA_API_URL={url} HJEPA_TOKEN={token} hjepa status SWEEP)")
+
+
+def submit_sweeps(ctx: DemoContext) -> None:
+    """POST every sweep file to the API, each under an Idempotency-Key derived from its content."""
+    for sweep in ctx.sweeps:
+        text = sweep.path.read_text()
+        key = f"demo:{sweep.path.name}:{hashlib.sha256(text.encode()).hexdigest()[:16]}"
+        created = ctx.client.submit_sweep(text, "yaml", idempotency_key=key)
+        sweep.sweep_id = created["sweep_id"]
+        note = " (submitted by an earlier demo: shown again)" if created["replayed"] else (
+            f", {created['jobs_created']} new jobs, {created['jobs_reused']} shared with earlier work")
+        print(f"sweep {sweep.sweep_id} {sweep.spec.name}: {created['runs']} runs{note}")
+
+
+def watch_progress(ctx: DemoContext) -> None:
+    """One progress bar per stage until every run of the demo is final (or the timeout)."""
+    from tqdm import tqdm
+
+    deadline = ctx.started + ctx.timeout
+    counts = stage_progress(ctx.db, ctx.sweep_ids)
+    bars = {stage: tqdm(total=counts[stage]["total"], desc=f"{stage:<8}", unit="job", disable=not ctx.progress,
+                        dynamic_ncols=True, file=sys.stdout) for stage in STAGE_ORDER if stage in counts}
+    shown: dict[str, dict[str, int]] = {}
+    try:
+        while True:
+            counts = stage_progress(ctx.db, ctx.sweep_ids)
+            for stage, bar in bars.items():
+                state = {"running": counts[stage]["running"], "failed": counts[stage]["failed"]}
+                if counts[stage]["done"] != bar.n or state != shown.get(stage):  # redraw on change only
+                    shown[stage] = state
+                    bar.set_postfix(state, refresh=False)
+                    bar.update(counts[stage]["done"] - bar.n)
+                    bar.refresh()
+            if runs_live(ctx.db, ctx.sweep_ids) == 0:
+                ctx.finished = True
+                return
+            if time.monotonic() > deadline:
+                print(f"\ntimeout: not every run finished within {ctx.timeout:.0f} s; results so far:")
+                return
+            time.sleep(POLL_S)
+    finally:
+        for bar in bars.values():
+            bar.close()
+
+
+def show_results(ctx: DemoContext) -> None:
+    """Success per cell, mean ± σ over seeds (σ: sample standard deviation)."""
+    ctx.rows = run_rows(ctx.db, ctx.sweeps)
+    print(f"\nresults ({time.monotonic() - ctx.started:.0f} s so far)")
+    print(format_results(ctx.rows))
+
+
+def fit_scaling(ctx: DemoContext) -> None:
+    """Eq. 15 over the Push runs: y = 1 - success, factors P, D, L; information weights from the episodes."""
+    from hjepa_core.scaling import FitInputError, fit_scaling_law
+
+    rows = [r for r in ctx.rows if r.task == FIT_TASK and r.success is not None]
+    print(f"\nscaling fit (Eq. 15) over {len(rows)} finished {FIT_TASK} runs, factors {', '.join(FIT_FACTORS)}:")
+    if rows and len({r.success for r in rows}) == 1:  # the fitter would fit numerical noise
+        print(f"  no fit: success is {rows[0].success:.2f} in every run, so there is nothing for Eq. 15 to explain")
+        return
+    table = {"success": [r.success for r in rows], "episodes": [r.episodes for r in rows],
+             **{factor: [getattr(r, factor) for r in rows] for factor in FIT_FACTORS}}
+    try:
+        fit = fit_scaling_law(table, target="success", factors=FIT_FACTORS, episodes="episodes")
+    except FitInputError as error:
+        print(f"  no fit: {error}")
+        return
+    print(format_exponents(fit.to_dict()))
+
+
+def format_exponents(fit: dict[str, Any]) -> str:
+    """The fitted exponents (and epsilon) with their bootstrap intervals, R², and the fit's warnings."""
+    lines = []
+    for name, estimate in fit["params"].items():
+        if not (name.startswith("alpha_") or name == "epsilon"):
+            continue
+        if not estimate["identified"] or estimate["value"] is None:
+            lines.append(f"  {name:<10} not identified: {estimate.get('note', '')}")
+        else:
+            interval = f"[{_number(estimate['lo'])}, {_number(estimate['hi'])}]"
+            lines.append(f"  {name:<10} {estimate['value']:.3g}   {interval} ({fit['confidence']:.0%} bootstrap interval)")
+    for factor, effect in fit.get("effects", {}).items():
+        lines.append(f"  effect_{factor:<3} {_number(effect['value'])}   [{_number(effect['lo'])}, "
+                     f"{_number(effect['hi'])}] ({effect.get('note', '')})")
+    r2 = "-" if fit.get("r2") is None else f"{fit['r2']:.3f}"
+    lines.append(f"  R² {r2} over {fit['n_points']} runs")
+    lines += [f"  warning: {w}" for w in fit.get("warnings", [])]
+    return "\n".join(lines)
+
+
+def _number(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3g}"
+
+
+def show_mlflow(ctx: DemoContext) -> None:
+    from service.scheduler import absolute_uri
+    from workers.tracking import experiment_name
+
+    experiments = ", ".join(experiment_name(i) for i in ctx.sweep_ids)
+    print(f"\nMLflow: every run with its params, curves, metrics and rollout GIFs (experiments {experiments}):")
+    print(f"  mlflow ui --backend-store-uri {absolute_uri(ctx.settings.mlflow_tracking_uri)}")
+    print(f"demo finished in {time.monotonic() - ctx.started:.0f} s")
+
+
+STEPS: list[Callable[[DemoContext], None]] = [describe_sizing, start_service, submit_sweeps, watch_progress,
+                                              show_results, fit_scaling, show_mlflow]
+
+
+# -- helpers -------------------------------------------------------------------------------------
+
+def demo_token(db) -> str:
+    """A fresh token of the demo member (created on first use)."""
+    import sqlalchemy as sa
+
+    from service import auth
+    from service.models import User
+
+    with db.write() as session:
+        user = session.scalar(sa.select(User).where(User.name == DEMO_MEMBER))
+        user = user or auth.create_user(session, DEMO_MEMBER)
+        _, token = auth.issue_token(session, user, label="hjepa demo")
+    return token
+
+
+def serve_in_thread(app) -> tuple[str, Callable[[], None]]:
+    """Serve `app` with uvicorn on a free local port in a thread; returns its URL and a stopper."""
+    import uvicorn
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, name="hjepa-demo-api", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + SERVER_START_TIMEOUT_S
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError("the demo's API server did not start")
+        time.sleep(0.05)
+
+    def stop() -> None:
+        server.should_exit = True  # the lifespan's shutdown stops the scheduler
+        thread.join(timeout=60)
+
+    return f"http://127.0.0.1:{port}", stop
+
+
+def stage_progress(db, sweep_ids: list[int]) -> dict[str, dict[str, int]]:
+    """Per stage: distinct jobs the sweeps need, how many are done, running and failed."""
+    import sqlalchemy as sa
+
+    from service.models import Job, Run, RunJob
+    from service.states import JOB_ACTIVE, JOB_FAILED, JobStatus
+
+    needed = sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(sweep_ids))
+    counts: dict[str, dict[str, int]] = defaultdict(lambda: {"total": 0, "done": 0, "running": 0, "failed": 0})
+    with db.read() as session:
+        for stage, status, n in session.execute(sa.select(Job.stage, Job.status, sa.func.count())
+                                                .where(Job.id.in_(needed)).group_by(Job.stage, Job.status)):
+            entry = counts[str(stage)]
+            entry["total"] += n
+            entry["done"] += n if status == JobStatus.succeeded else 0
+            entry["running"] += n if status in JOB_ACTIVE else 0
+            entry["failed"] += n if status in JOB_FAILED or status == JobStatus.cancelled else 0
+    return counts
+
+
+def runs_live(db, sweep_ids: list[int]) -> int:
+    import sqlalchemy as sa
+
+    from service.models import Run
+    from service.states import RUN_LIVE
+
+    with db.read() as session:
+        return session.scalar(sa.select(sa.func.count()).select_from(Run)
+                              .where(Run.sweep_id.in_(sweep_ids), Run.status.in_(RUN_LIVE))) or 0
+
+
+def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
+    """Every run of the demo with its evaluation's success and the scaling factors of its model."""
+    import sqlalchemy as sa
+
+    from hjepa_core.configs.experiment import ExperimentSpec
+    from hjepa_core.models import parameter_count
+    from service.models import ExperimentSpecRecord, Job, Run, RunJob
+    from service.states import Stage
+
+    names = {s.sweep_id: s.spec.name for s in sweeps}
+    rows = []
+    params_of: dict[str, int] = {}
+    with db.read() as session:
+        runs = session.execute(sa.select(Run, ExperimentSpecRecord.spec)
+                               .join(ExperimentSpecRecord, ExperimentSpecRecord.spec_hash == Run.spec_hash)
+                               .where(Run.sweep_id.in_(list(names))).order_by(Run.sweep_id, Run.cell)).all()
+        evaluations = dict(session.execute(sa.select(RunJob.run_id, Job.result).join(Job, Job.id == RunJob.job_id)
+                                           .where(RunJob.run_id.in_([r.id for r, _ in runs]),
+                                                  RunJob.stage == Stage.evaluate)).all())
+    for run, spec_json in runs:
+        spec = ExperimentSpec.model_validate(spec_json)
+        key = spec.model.model_dump_json() + spec.ablations.model_dump_json()
+        if key not in params_of:  # P: the trainable parameters of the model this run trained
+            params_of[key] = parameter_count(spec.model, spec.ablations)
+        metrics = (evaluations.get(run.id) or {}).get("metrics", {})
+        rows.append(RunRow(
+            sweep=names[run.sweep_id], cell=run.cell, params=run.params, seed=run.seed, status=str(run.status),
+            task=spec.task, success=metrics.get("success_rate"), episodes=metrics.get("episodes"),
+            P=params_of[key], D=math.ceil(spec.data.fraction * spec.data.trajectories),
+            L=spec.ablations.levels(spec.model)))
+    return rows
+
+
+def mean_and_sigma(values: list[float]) -> str:
+    from hjepa_core.evaluation.metrics import sample_std
+
+    if not values:
+        return "-"
+    sigma = sample_std(values) if len(values) > 1 else float("nan")
+    return f"{sum(values) / len(values):.2f} ± {sigma:.2f}"
+
+
+def format_results(rows: list[RunRow]) -> str:
+    """One line per (sweep, cell): its grid values, P, D, L and success mean ± σ over its seeds."""
+    cells: dict[tuple[str, str], list[RunRow]] = defaultdict(list)
+    for row in rows:  # the seeds of a grid cell share its grid values
+        cells[(row.sweep, json.dumps(row.params, sort_keys=True))].append(row)
+    lines = []
+    header = f"  {'sweep':<20}{'cell':<32}{'P':>11}{'D':>6}{'L':>3}  {'success (mean ± σ over seeds)':<32}"
+    lines.append(header)
+    for (sweep, _), group in cells.items():
+        first = group[0]
+        label = " ".join(f"{path.rsplit('.', 1)[-1]}={value}" for path, value in first.params.items()) or "default"
+        done = [r.success for r in group if r.success is not None]
+        seeds = f"{len(done)}/{len(group)} seeds"
+        unfinished = sorted({r.status for r in group if r.success is None})
+        note = f"  ({', '.join(unfinished)})" if unfinished else ""
+        lines.append(f"  {sweep:<20}{label:<32}{first.P:>11,}{first.D:>6}{first.L:>3}  "
+                     f"{mean_and_sigma(done):<14}{seeds}{note}")
+    return "\n".join(lines)
+
+
+# -- the command ---------------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data-dir", type=Path, default=None,
-                        help="dataset root (default: $HJEPA_DATA_DIR/data or ./.hjepa/data)")
-    parser.add_argument("--trajectories", type=int, default=DEMO_TRAJECTORIES, help="trajectories per task")
-    parser.add_argument("--episode-steps", type=int, default=DataConfig.model_fields["episode_steps"].default)
+    parser.add_argument("--data-dir", type=Path, default=None, help="the demo's data dir (default: HJEPA_DATA_DIR "
+                                                                   "or ./.hjepa)")
+    parser.add_argument("--sweep", type=Path, action="append", dest="sweeps",
+                        help="a sweep file to run instead of the shipped ones (repeatable)")
+    parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="give up after this many seconds")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def run(args: argparse.Namespace) -> int:
-    data = DataConfig(trajectories=args.trajectories, episode_steps=args.episode_steps)
-    ctx = DemoContext(data_root=args.data_dir or default_data_root(), data=data, progress=not args.quiet)
-    for step in STEPS:
-        step(ctx)
-    return 0
+    from service.settings import Settings
+
+    settings = Settings(**({"data_dir": args.data_dir} if args.data_dir else {}))
+    files = args.sweeps or [EXAMPLES / name for name in DEMO_SWEEPS]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        print(f"hjepa demo: sweep files not found: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    ctx = DemoContext(settings=settings, sweeps=[DemoSweep(f, SweepSpec.from_file(f)) for f in files],
+                      timeout=args.timeout, progress=not args.quiet)
+    try:
+        for step in STEPS:
+            step(ctx)
+    finally:
+        for stop in reversed(ctx.services):
+            stop()
+    return 0 if ctx.finished else EXIT_INCOMPLETE

@@ -15,10 +15,13 @@ DEFAULT_PORT = 8000
 
 
 def background_services(settings: Settings) -> list:
-    """What runs beside the API. Issue 6 adds the Ray scheduler here: an object with
-    `start(db, settings)` / `stop()` (`service.api.main.BackgroundService`) that claims jobs
-    from `service.queue.JobQueue` and reports their outcomes."""
-    return []
+    """What runs beside the API: the Ray scheduler (`service.scheduler.Scheduler`, a
+    `service.api.main.BackgroundService`), unless HJEPA_SCHEDULER_ENABLED=false (an API-only
+    replica; schedulers then run as `hjepa scheduler`)."""
+    from service.scheduler import Scheduler, SchedulerConfig
+
+    config = SchedulerConfig()
+    return [Scheduler(settings=settings, config=config)] if config.enabled else []
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,0 +1,261 @@
+"""The service's overhead over plain Ray: a sweep of short jobs through API, queue, scheduler and Ray.
+
+`service_s`: from POST /sweeps until every run is final, with the embedded service (SQLite, local
+MLflow store, the scheduler beside a uvicorn API on a free port) already running. `plain_ray_s`:
+the same stage functions (`workers.tasks`) with the same payloads as plain Ray tasks on the same
+local Ray, in dependency order, writing to a separate artifact folder and without MLflow (what a
+researcher would otherwise script by hand). Each path is timed warm, after a small warm-up sweep
+of its own: Ray's worker processes have imported the stage code and, through the service, opened
+the MLflow store (one-time costs of a long-running service, a few seconds per worker on first use).
+`ratio` = service_s / plain_ray_s (target <= 1.2).
+
+The sweep: `--learned` tiny learned chains (collect over 2 shards -> train -> evaluate, Reach,
+nano preset, 16x16 pixels; one chain per data seed) and `--baselines` evaluations of the manual
+MPC baseline (one per run seed): 3 x 10 + 25 = 55 jobs by default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import resource
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+# One learned chain: real stages, a few seconds of work in all on one core.
+LEARNED_BASE: dict[str, Any] = {
+    "task": "reach",
+    "data": {"trajectories": 8, "shard_size": 4, "episode_steps": 24, "image_size": 16, "obs_mode": "pixels"},
+    "model": {"preset": "nano"},
+    "train": {"steps": 20, "batch_size": 16, "log_every": 5, "checkpoint_every": 10, "device": "cpu"},
+    "planner": {"kind": "flat", "device": "cpu"},
+    "evaluation": {"episodes": 3, "media_episodes": 0, "diversity_goals": 0, "prediction_windows": 0},
+}
+# One baseline evaluation: the manual MPC on Reach (no data, no model).
+BASELINE_BASE: dict[str, Any] = {
+    "task": "reach",
+    "data": {"episode_steps": 40, "image_size": 16, "obs_mode": "state"},
+    "planner": {"kind": "mpc"},
+    "evaluation": {"episodes": 3, "media_episodes": 0, "diversity_goals": 0, "prediction_windows": 0},
+}
+ONE_CORE = {"num_cpus": 1, "memory_mb": 512}
+RESOURCES = {"collect": ONE_CORE, "train": ONE_CORE, "evaluate": ONE_CORE}
+POLL_S = 0.25  # how often the benchmark looks whether the sweep is done
+TIMEOUT_S = 1800.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--learned", type=int, default=10, help="learned chains (3 jobs each)")
+    parser.add_argument("--baselines", type=int, default=25, help="MPC baseline evaluations (1 job each)")
+    parser.add_argument("--cpus", type=int, default=None, help="local Ray CPUs (default: all)")
+    parser.add_argument("--data-dir", type=Path, default=None, help="keep the service's data here (default: a "
+                                                                    "temporary folder)")
+
+
+def sweeps(learned: int, baselines: int, rng: random.Random) -> list[dict[str, Any]]:
+    """The benchmark's SweepSpecs (as dicts), on seeds drawn by `rng`, so that no job matches one
+    from an earlier benchmark in the same data dir (which the service would reuse, not run)."""
+    from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_RUN_SEED
+
+    tag = f"{rng.getrandbits(32):08x}"
+    out = []
+    if learned:
+        base = {**LEARNED_BASE, "resources": RESOURCES}
+        out.append({"name": f"bench-learned-{tag}", "base": base,
+                    "grid": {"data.data_seed": _consecutive(learned, MAX_DATA_SEED, rng)}, "seeds": [0]})
+    if baselines:
+        base = {**BASELINE_BASE, "resources": RESOURCES}
+        out.append({"name": f"bench-mpc-{tag}", "base": base, "grid": {},
+                    "seeds": _consecutive(baselines, MAX_RUN_SEED, rng)})
+    return out
+
+
+def _consecutive(n: int, limit: int, rng: random.Random) -> list[int]:
+    if n > limit + 1:
+        raise ValueError(f"at most {limit + 1} distinct seeds, asked for {n}")
+    start = rng.randrange(0, limit - n + 2)
+    return list(range(start, start + n))
+
+
+def stage_plan(specs: list[dict[str, Any]]) -> list[Any]:
+    """Every distinct StageSpec of the sweeps (dependencies first), as the service plans them."""
+    from hjepa_core.configs.experiment import SweepSpec
+    from service.sweeps import plan_sweep
+
+    seen: dict[str, Any] = {}
+    for spec in specs:
+        for run in plan_sweep(SweepSpec.model_validate(spec)).runs:
+            for stage in run.stages:
+                seen.setdefault(stage.key, stage)
+    return list(seen.values())
+
+
+def plain_ray(stages: list[Any], store_uri: str) -> float:
+    """Run the stages as plain Ray tasks, each as soon as its upstream finished; returns seconds."""
+    import ray
+
+    from workers.tasks import (
+        ray_options,
+        run_collect_shard,
+        run_evaluate,
+        run_finalize_collect,
+        run_train,
+        shard_count,
+    )
+
+    by_key = {s.key: s for s in stages}
+    done: set[str] = set()
+    pending: dict[Any, tuple[str, str]] = {}  # ref -> (stage key, phase)
+    shards_left: dict[str, int] = {}
+    started: set[str] = set()
+
+    def submit_ready() -> None:
+        for stage in stages:
+            if stage.key in started or not all(d in done for d in stage.depends_on):
+                continue
+            started.add(stage.key)
+            options = ray_options(stage.resources.model_dump())
+            if stage.stage == "collect":
+                shards_left[stage.key] = shard_count(stage.payload)
+                for shard in range(shards_left[stage.key]):
+                    ref = run_collect_shard.options(**options).remote(stage.payload, stage.key, shard, store_uri)
+                    pending[ref] = (stage.key, "shard")
+            elif stage.stage == "train":
+                ref = run_train.options(**options).remote(stage.payload, stage.key, stage.depends_on[0], store_uri)
+                pending[ref] = (stage.key, "final")
+            else:
+                upstream = stage.depends_on[0] if stage.depends_on else None
+                ref = run_evaluate.options(**options).remote(stage.payload, stage.key, upstream, store_uri)
+                pending[ref] = (stage.key, "final")
+
+    start = time.perf_counter()
+    submit_ready()
+    while pending:
+        [ref], _ = ray.wait(list(pending), num_returns=1)
+        key, phase = pending.pop(ref)
+        ray.get(ref)
+        stage = by_key[key]
+        if phase == "shard":
+            shards_left[key] -= 1
+            if shards_left[key] == 0:
+                ref = run_finalize_collect.options(**ray_options(stage.resources.model_dump())).remote(
+                    stage.payload, key, store_uri)
+                pending[ref] = (key, "final")
+            continue
+        done.add(key)
+        submit_ready()
+    return time.perf_counter() - start
+
+
+def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, Any]],
+                    data_dir: Path) -> tuple[float, dict[str, int], float]:
+    """Start the embedded service, run the warm-up sweeps through it, then submit `specs` over HTTP:
+    seconds from the first POST until every run is final, the job statuses, and the CPU seconds
+    this process (API, scheduler, MLflow bookkeeping) spent meanwhile."""
+    import sqlalchemy as sa
+
+    from service.api.main import create_app
+    from service.cli.demo import demo_token, serve_in_thread
+    from service.client import Client
+    from service.db import Database, upgrade
+    from service.models import Job
+    from service.scheduler import Scheduler
+    from service.settings import Settings
+
+    settings = Settings(data_dir=data_dir)
+    upgrade(settings.database_url)
+    db = Database(settings.database_url)
+    url, stop = serve_in_thread(create_app(settings, services=[Scheduler(settings=settings)], db=db))
+    try:
+        client = Client(url, demo_token(db))
+        submit_and_wait(client, db, warm_up_specs)
+        cpu = resource.getrusage(resource.RUSAGE_SELF)
+        start = time.perf_counter()
+        sweep_ids = submit_and_wait(client, db, specs)
+        elapsed = time.perf_counter() - start
+        driver_cpu = _cpu_since(cpu)
+        with db.read() as session:
+            jobs = sa.select(Job.status, sa.func.count()).where(Job.id.in_(_job_ids(sweep_ids))).group_by(Job.status)
+            statuses = {str(k): v for k, v in session.execute(jobs).all()}
+        if set(statuses) != {"succeeded"}:
+            raise RuntimeError(f"benchmark jobs did not all succeed: {statuses}")
+        return elapsed, statuses, driver_cpu
+    finally:
+        stop()
+        db.dispose()
+
+
+def submit_and_wait(client: Any, db: Any, specs: list[dict[str, Any]]) -> list[int]:
+    """POST the sweeps and wait until all their runs are final; returns the sweep ids."""
+    from service.cli.demo import runs_live
+
+    sweep_ids = [client.submit_sweep(json.dumps(spec), "json")["sweep_id"] for spec in specs]
+    deadline = time.monotonic() + TIMEOUT_S
+    while runs_live(db, sweep_ids):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the benchmark sweeps did not finish in {TIMEOUT_S:.0f} s")
+        time.sleep(POLL_S)
+    return sweep_ids
+
+
+def _job_ids(sweep_ids: list[int]) -> Any:
+    import sqlalchemy as sa
+
+    from service.models import Run, RunJob
+
+    return sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(sweep_ids))
+
+
+def _cpu_since(before: resource.struct_rusage) -> float:
+    now = resource.getrusage(resource.RUSAGE_SELF)
+    return (now.ru_utime - before.ru_utime) + (now.ru_stime - before.ru_stime)
+
+
+def warm_up_sweeps(cpus: int) -> list[dict[str, Any]]:
+    """A chain and a baseline per CPU: every Ray worker imports the stage code (and, through the
+    service, opens its MLflow store) before the timed part."""
+    return sweeps(learned=cpus, baselines=cpus, rng=random.Random())
+
+
+def run(args: argparse.Namespace) -> dict:
+    import ray
+
+    from workers.ray_runtime import init_ray, shutdown_ray
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    specs = sweeps(args.learned, args.baselines, random.Random())
+    stages = stage_plan(specs)
+    with tempfile.TemporaryDirectory(prefix="hjepa-bench-service-") as tmp:
+        data_dir = args.data_dir or Path(tmp) / "service"
+        init_ray(num_cpus=args.cpus, log_to_driver=False)
+        try:
+            cpus = int(ray.cluster_resources().get("CPU", 1))
+            plain_ray(stage_plan(warm_up_sweeps(cpus)), (Path(tmp) / "warm-up").as_uri())
+            cpu = resource.getrusage(resource.RUSAGE_SELF)
+            plain_s = plain_ray(stages, (Path(tmp) / "plain").as_uri())
+            plain_cpu = _cpu_since(cpu)
+            service_s, statuses, service_cpu = through_service(specs, warm_up_sweeps(cpus), data_dir)
+        finally:
+            shutdown_ray()
+    counts: dict[str, int] = {}
+    for stage in stages:
+        counts[stage.stage] = counts.get(stage.stage, 0) + 1
+    return {
+        "jobs": len(stages),
+        "jobs_by_stage": counts,
+        "runs": args.learned + args.baselines,
+        "ray_cpus": cpus,
+        "service_s": round(service_s, 2),
+        "plain_ray_s": round(plain_s, 2),
+        "ratio": round(service_s / plain_s, 3),
+        "overhead_per_job_s": round((service_s - plain_s) / len(stages), 3),
+        "driver_cpu_s": {"plain_ray": round(plain_cpu, 2), "service": round(service_cpu, 2)},
+        "service_mlflow": "embedded SQLite store (every run tracked)",
+        "plain_ray_mlflow": "none",
+        "job_statuses": statuses,
+    }
