@@ -14,9 +14,8 @@ How the sizes map onto the network (see `hjepa_core.models`):
   must divide into `latent_tokens`, and `predictor_dim` (and `encoder_dim` for vit) into its heads.
 - Level ℓ ≥ 2 predicts `stride`^(ℓ-1) environment steps ahead (K for level 2, K² for level 3).
 - `inverse_dynamics` adds a small head that infers a_t from (z_t, z_{t+1}). It is not in the paper:
-  DESIGN.md's science notes report that without an inverse-dynamics term eb_jepa's planning collapses,
-  and without it our g¹ learned to extrapolate motion while ignoring the actions (see
-  `hjepa_core.training.objective`).
+  DESIGN.md's science notes report that without an inverse-dynamics term eb_jepa's planning collapses
+  (see `hjepa_core.training.objective`).
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@ Defaults: AdamW, lr 2e-4, batch 128 and EMA momentum 0.996 from Table VII (the m
 linearly to 1.0 over training, as in I-JEPA); the loss weights are VICReg's 25 / 25 / 1 (prediction /
 variance / covariance), which the science notes found necessary to keep a small conv encoder from
 collapsing on near-uniform tabletop images. The paper gives no weight decay; 0.05 is I-JEPA's start.
+The inverse-dynamics weight `lambda_idm` (not in the paper) is 1.0; see `hjepa_core.training.objective`.
 """
 
 from __future__ import annotations
@@ -69,8 +70,8 @@ class TrainConfig(StrictModel):
     )
     subgoal_token: Literal["hindsight_goal", "stride_target"] = Field(
         "hindsight_goal",
-        description="level 1's training sub-goal token: the (lifted) hindsight goal at g >= t+K, or the "
-        "latent of t+K itself (which lets g¹ interpolate toward it and ignore the actions)",
+        description="level 1's training sub-goal token: the lifted hindsight goal at g >= t+K (as level 2 "
+        "is trained, DESIGN.md's science notes), or the lifted target latent of t+K itself",
     )
     goal_dropout: float = Field(
         0.1, ge=0, lt=1, description="share of samples whose sub-goal token is the null token (trains goal=None)"

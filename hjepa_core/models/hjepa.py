@@ -8,14 +8,15 @@
 `infer_action` (the inverse-dynamics head, a training auxiliary) maps (z¹_t, z¹_{t+1}) to a_t.
 
 The EMA target copies (`target_encoder`, `target_lifts`) give the prediction targets (Eq. 8, 9) and
-the goal embeddings; they are buffers of the optimisation, not trainable parameters, and are left out
+the goal embeddings; the optimizer never updates them (requires_grad is off) and they are left out
 of the parameter count P (`hjepa_core.models.params`).
 
-Sub-goal space (DESIGN.md's choice): level 1's sub-goal token c¹ is a level-2 latent, the one level 2
-proposes for t+K. In training it is the hindsight sub-goal, the target level-2 latent of the
-observation at t+K. A planner scores a level-1 rollout against it by lifting the predicted z¹ at t+K
-through `lift(·, 2)` and comparing in level-2 space. A one-level model's token is the level-1 goal
-latent itself (`encode_goal` of the goal observation).
+Sub-goal space (DESIGN.md's choice): level 1's sub-goal token c¹ is a level-2 latent; in planning it
+is the one level 2 proposes for t+K. In training it is a hindsight goal lifted to level 2: the target
+latent of a later observation of the same trajectory, at or beyond t+K (`TrainConfig.subgoal_token`).
+A planner scores a level-1 rollout against the proposal by lifting the predicted z¹ at t+K through
+`lift(·, 2)` and comparing in level-2 space. A one-level model's token is the level-1 goal latent
+itself (`encode_goal` of the goal observation).
 """
 
 from __future__ import annotations

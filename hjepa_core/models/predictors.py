@@ -16,8 +16,9 @@ like every latent: z' = LN(z + Δ).
 
 Attention over a single key is exactly its value projection (softmax over one score is 1). Where a
 sequence or a goal is always one token long (the CPU presets use one latent token), the attention
-is built as that projection alone, without query/key weights that could never affect the output;
-this keeps the parameter count honest and the CPU rollouts within the planner's budget.
+is built as that linear map alone (value and output projections composed), without query/key
+weights that could never affect the output; this keeps the parameter count honest and the CPU
+rollouts within the planner's budget.
 
 A `Predictor` can serve several levels (the `shared_predictor` ablation: one trunk for every
 timescale); each level it serves has its own `LevelAdapter` for its latent and goal sizes.
@@ -49,19 +50,20 @@ class LevelSpec:
 
 
 class SelfAttention(nn.Module):
-    """Multi-head self-attention. `single_key`: the sequence is always one token long, so the output
-    is that token's value projection and no query/key weights are built."""
+    """Multi-head self-attention. `single_key`: the sequence is always one token long, so attention
+    is the value projection followed by the output projection, two linear maps built as one."""
 
     def __init__(self, dim: int, heads: int, single_key: bool = False) -> None:
         super().__init__()
         self.heads = heads
         self.single_key = single_key
-        self.qkv = nn.Linear(dim, dim if single_key else 3 * dim)
+        if not single_key:
+            self.qkv = nn.Linear(dim, 3 * dim)
         self.out = nn.Linear(dim, dim)
 
     def forward(self, x: Tensor) -> Tensor:
         if self.single_key:
-            return self.out(self.qkv(x))
+            return self.out(x)
         n, t, d = x.shape
         q, k, v = self.qkv(x).view(n, t, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
         return self.out(F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(n, t, d))
@@ -70,20 +72,24 @@ class SelfAttention(nn.Module):
 class CrossAttention(nn.Module):
     """Tokens attend to a fixed memory (the goal tokens). `prepare` computes what depends on the
     memory alone once per rollout: its keys and values, or, for a one-token memory, the output
-    itself. `single_key`: the memory is always one token, so no query weights are built."""
+    itself. `single_key`: the memory is always one token, so attention is the memory's value and
+    output projections, built as one linear map, and no query weights exist."""
 
     def __init__(self, dim: int, heads: int, single_key: bool = False) -> None:
         super().__init__()
         self.heads = heads
+        self.single_key = single_key
         if not single_key:
             self.norm = nn.LayerNorm(dim)
             self.q = nn.Linear(dim, dim)
-        self.kv = nn.Linear(dim, 2 * dim)
+            self.kv = nn.Linear(dim, 2 * dim)
         self.out = nn.Linear(dim, dim)
 
     def prepare(self, memory: Tensor) -> Tensor | tuple[Tensor, Tensor]:
         n, m, d = memory.shape
-        if m == 1:  # one key: every query receives its value
+        if self.single_key:
+            return self.out(memory)
+        if m == 1:  # one key (the null goal): every query receives its value
             return self.out(self.kv(memory)[..., d:])
         k, v = self.kv(memory).view(n, m, 2, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
         return k, v

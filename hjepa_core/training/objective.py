@@ -9,15 +9,17 @@ indices j … j+k-1), with R the rollout horizon and K the stride:
 - Level 1, multi-step: g¹ rolled out from z_t on its own predictions for R steps against
   sg(z̄_{t+1…t+R}) (the V-JEPA 2-AC / jepa-wms rollout loss, next to teacher forcing).
 - Sub-goal token c¹ (hindsight, `subgoal_token`): by default the target level-2 latent of the
-  hindsight goal f̄²(z̄_g), g ≥ t+K, for a hierarchical model (z̄_g itself for a one-level one);
-  `stride_target` uses f̄²(z̄_{t+K}), the exact sub-goal, with which g¹ learns to interpolate toward
-  the token and to ignore the actions. `goal_dropout` of the samples get the null token.
+  hindsight goal f̄²(z̄_g), g ≥ t+K, for a hierarchical model (z̄_g itself for a one-level one), the
+  way level 2 is trained; `stride_target` uses f̄²(z̄_{t+K}), the sub-goal a perfect level 2 would
+  propose. (In 1000-step nano probes the two gave the same held-out errors.) `goal_dropout` of the
+  samples get the null token.
 - Level ℓ ≥ 2: g^(ℓ)(f^(ℓ)(z_t), f̄^(ℓ)(z̄_g)) -> sg(f̄^(ℓ)(z̄_{t+K^(ℓ-1)})) (Eq. 7 with hindsight goals,
   g at or beyond t+K^(ℓ-1) on the same trajectory).
-- Inverse dynamics (auxiliary, `lambda_idm`): a_t inferred from (z_t, sg(z̄_{t+1})). Without it g¹
-  learned to extrapolate the motion visible in the frame stack and ignored the actions (rollouts
-  with shuffled actions were as accurate as with the true ones), which leaves a planner nothing to
-  choose between; the term makes the encoder represent what the actions change.
+- Inverse dynamics (auxiliary, `lambda_idm`): a_t inferred from (z_t, sg(z̄_{t+1})), so that the
+  encoder represents what the actions change. (Before proprio was standardised, g¹ extrapolated the
+  motion visible in the frame stack and ignored its actions — rollouts with shuffled actions were as
+  accurate as with the true ones — which leaves a planner nothing to choose between; watch the
+  logged `action_sensitivity`.)
 - Variance and covariance (Eq. 10, 11) on each level's online latents of every encoded stack.
 """
 
