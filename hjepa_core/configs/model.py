@@ -55,6 +55,11 @@ SIZE_FIELDS = (
     "mlp_ratio",
 )
 
+# Upper bounds that only refuse absurd sizes (the paper's largest model is 512 wide, 6 deep).
+MAX_WIDTH = 8192
+MAX_DEPTH = 64
+MAX_HEADS = 64
+
 
 class ModelConfig(StrictModel):
     """Sizes and input shapes of one H-JEPA. Give `preset` (default: the CPU default preset) and
@@ -66,14 +71,14 @@ class ModelConfig(StrictModel):
     levels: int = Field(ge=1, le=MAX_LEVELS, description="hierarchy levels (Appendix B allows 3)")
     stride: int = Field(ge=1, description="K: level 2 predicts K env steps ahead, level 3 K² (Table VII: 4 or 8)")
     latent_dims: tuple[int, ...] = Field(description="latent size per level (Table VII: 512, 256)")
-    encoder_dim: int = Field(ge=1, description="width of the encoder's features / tokens")
-    encoder_depth: int = Field(ge=0, description="vit: transformer blocks (Table VII: 6)")
-    encoder_heads: int = Field(ge=1, description="vit: attention heads")
+    encoder_dim: int = Field(ge=1, le=MAX_WIDTH, description="width of the encoder's features / tokens")
+    encoder_depth: int = Field(ge=0, le=MAX_DEPTH, description="vit: transformer blocks (Table VII: 6)")
+    encoder_heads: int = Field(ge=1, le=MAX_HEADS, description="vit: attention heads")
     patch_size: int = Field(ge=1, description="vit: square patch side in pixels")
     conv_channels: tuple[int, ...] = Field(description="conv: output channels of each stride-2 stage")
-    predictor_dim: int = Field(ge=1, description="width of every predictor g^(ℓ)")
-    predictor_depth: int = Field(ge=1, description="transformer blocks per predictor (Table VII: 4)")
-    predictor_heads: int = Field(ge=1, description="attention heads per predictor block")
+    predictor_dim: int = Field(ge=1, le=MAX_WIDTH, description="width of every predictor g^(ℓ)")
+    predictor_depth: int = Field(ge=1, le=MAX_DEPTH, description="transformer blocks per predictor (Table VII: 4)")
+    predictor_heads: int = Field(ge=1, le=MAX_HEADS, description="attention heads per predictor block")
     latent_tokens: int = Field(ge=1, description="tokens each latent is split into inside a predictor")
     mlp_ratio: float = Field(gt=0, description="hidden width of transformer MLPs over their width")
 
@@ -116,6 +121,8 @@ class ModelConfig(StrictModel):
         if len(self.latent_dims) != self.levels:
             raise ValueError(f"latent_dims: need one size per level ({self.levels}), got {self.latent_dims}")
         for level, dim in enumerate(self.latent_dims, start=1):
+            if dim > MAX_WIDTH:
+                raise ValueError(f"latent_dims: level-{level} size {dim} exceeds the limit {MAX_WIDTH}")
             if dim < 1 or dim % self.latent_tokens:
                 raise ValueError(
                     f"latent_dims: level-{level} size {dim} does not divide into latent_tokens={self.latent_tokens}"

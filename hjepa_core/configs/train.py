@@ -15,10 +15,15 @@ from pydantic import Field, model_validator
 
 from hjepa_core.configs.base import StrictModel
 from hjepa_core.configs.model import MAX_LEVELS, AblationConfig, ModelConfig
+from hjepa_core.configs.seeds import MAX_RUN_SEED
 
 VICREG_PREDICTION_WEIGHT = 25.0
 VICREG_VARIANCE_WEIGHT = 25.0
 VICREG_COVARIANCE_WEIGHT = 1.0
+
+# Upper bounds that only refuse absurd requests (a typo of extra zeros), far above any real run.
+MAX_STEPS = 10_000_000
+MAX_BATCH_SIZE = 65_536
 
 
 class CollapseConfig(StrictModel):
@@ -37,8 +42,8 @@ class CollapseConfig(StrictModel):
 class TrainConfig(StrictModel):
     """Optimisation, loss weights (Eq. 12), EMA schedule (Eq. 8), logging and checkpoints."""
 
-    steps: int = Field(2000, ge=1, description="optimizer steps")
-    batch_size: int = Field(128, ge=2, description="Table VII: 128 (>= 2 for batch statistics)")
+    steps: int = Field(2000, ge=1, le=MAX_STEPS, description="optimizer steps")
+    batch_size: int = Field(128, ge=2, le=MAX_BATCH_SIZE, description="Table VII: 128 (>= 2 for batch statistics)")
     lr: float = Field(2e-4, gt=0, description="Table VII: 2e-4 (AdamW)")
     weight_decay: float = Field(0.05, ge=0)
     betas: tuple[float, float] = (0.9, 0.999)
@@ -106,7 +111,7 @@ class TrainSpec(StrictModel):
     ablations: AblationConfig = Field(default_factory=AblationConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
     data_fraction: float = Field(1.0, gt=0, le=1, description="nested prefix of the dataset's trajectories")
-    seed: int = Field(0, ge=0, description="seeds torch, numpy and the window sampler")
+    seed: int = Field(0, ge=0, le=MAX_RUN_SEED, description="seeds torch, numpy and the window sampler")
 
     @model_validator(mode="after")
     def _check(self) -> TrainSpec:

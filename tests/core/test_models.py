@@ -252,3 +252,21 @@ def test_ablations_that_cannot_apply_are_rejected():
 
     with pytest.raises(ValidationError, match="shared_predictor"):
         TrainSpec(model=ModelConfig(preset="nano", levels=1), ablations=AblationConfig(shared_predictor=True))
+
+
+@pytest.mark.parametrize(
+    "section, field, value",
+    [("model", "predictor_dim", 10**6), ("model", "encoder_depth", 10**4), ("model", "latent_dims", (10**6, 64)),
+     ("train", "steps", 10**12), ("train", "batch_size", 10**9)],
+)
+def test_absurd_sizes_are_refused_naming_the_field(section, field, value):
+    from pydantic import ValidationError
+
+    from hjepa_core.configs.model import ModelConfig
+    from hjepa_core.configs.train import TrainConfig
+
+    with pytest.raises(ValidationError, match=field):
+        if section == "model":
+            ModelConfig(preset="micro", **{field: value})
+        else:
+            TrainConfig(**{field: value})
