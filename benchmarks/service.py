@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import resource
 import tempfile
@@ -227,7 +226,6 @@ def run(args: argparse.Namespace) -> dict:
 
     from workers.ray_runtime import init_ray, shutdown_ray
 
-    os.environ.setdefault("MUJOCO_GL", "egl")
     specs = sweeps(args.learned, args.baselines, random.Random())
     stages = stage_plan(specs)
     with tempfile.TemporaryDirectory(prefix="hjepa-bench-service-") as tmp:
