@@ -24,6 +24,11 @@ from service.models import Job, Run, RunJob, job_dependencies, utcnow
 from service.states import JOB_FINAL, JOB_LIVE, JobStatus, RunStatus, run_status
 
 CHUNK = 500  # ids per IN (...) list, well under SQLite's bound-parameter limit
+_runs = Run.__table__
+# Built once: starting runs is on the claim path (service.claim_sql says why that matters)
+START_RUNS = (sa.update(_runs).where(_runs.c.id.in_(sa.bindparam("run_ids", expanding=True)),
+                                     _runs.c.status == RunStatus.queued, _runs.c.cancelled.is_(False))
+              .values(status=RunStatus.running, updated_at=sa.bindparam("now")))
 
 
 def chunks(ids: Iterable[int], size: int = CHUNK) -> Iterable[list[int]]:
@@ -109,14 +114,11 @@ def revive_jobs(session: Session, job_ids: Collection[int], now: datetime) -> li
     return revived
 
 
-def start_runs(session: Session, job_ids: Collection[int], now: datetime) -> None:
-    """`refresh_runs` for jobs that just became active, in one statement: the only status this
-    can change is queued -> running (a queued run has no failed or cancelled job)."""
-    for part in chunks(job_ids):
-        needing = sa.select(RunJob.run_id).where(RunJob.job_id.in_(part))
-        session.execute(sa.update(Run).where(Run.id.in_(needing), Run.status == RunStatus.queued,
-                                             Run.cancelled.is_(False))
-                        .values(status=RunStatus.running, updated_at=now).execution_options(synchronize_session=False))
+def start_runs(connection: sa.Connection, run_ids: Collection[int], now: datetime) -> None:
+    """`refresh_runs` for the runs of jobs that just became active, in one statement per chunk:
+    the only status this can change is queued -> running."""
+    for part in chunks(run_ids):
+        connection.execute(START_RUNS, {"run_ids": part, "now": now})
 
 
 def runs_of_jobs(session: Session, job_ids: Collection[int]) -> set[int]:

@@ -27,20 +27,19 @@ from typing import Any
 import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import OperationalError
-from sqlalchemy.orm import Session, aliased
+from sqlalchemy.orm import Session
 
+from service import claim_sql as sql
 from service import graph
+from service.claim_sql import RESOURCE_FIELDS
 from service.db import Database
-from service.models import Artifact, Job, Metric, Run, RunJob, User, job_dependencies, utcnow
+from service.models import Artifact, Job, Metric, Run, RunJob, utcnow
 from service.settings import Settings
 from service.states import JOB_ACTIVE, JobStatus, Stage
 
-RESOURCE_FIELDS = ("num_cpus", "num_gpus", "memory_mb")
 LOG_TAIL_CHARS = 20_000  # the job's stored log tail keeps only the last this many characters
 TRANSIENT_PGCODES = {"40P01", "40001"}  # deadlock detected, serialization failure: safe to retry
 TRANSIENT_RETRIES = 3
-# What the fair-share choice needs of each candidate (not the payload)
-CANDIDATE_COLUMNS = (Job.id, Job.owner_id, Job.priority, Job.created_at, Job.num_cpus, Job.num_gpus, Job.memory_mb)
 
 
 @dataclass(frozen=True)
@@ -78,8 +77,8 @@ def backoff_seconds(attempt: int, base: float, cap: float) -> float:
     return min(cap, base * 2 ** max(0, attempt - 1))
 
 
-def fair_share_order(candidates: Mapping[int, Sequence[Job]], active: Mapping[int, int], n: int,
-                     capacity: Mapping[str, float] | None = None) -> list[Job]:
+def fair_share_order(candidates: Mapping[int, Sequence[Any]], active: Mapping[int, int], n: int,
+                     capacity: Mapping[str, float] | None = None) -> list[Any]:
     """Pick up to `n` jobs: each pick goes to the owner with the fewest active jobs (counting the
     picks so far), ties broken by the job's priority (higher first) then age. Each owner's
     candidates are already in priority/age order. With `capacity`, picks must fit what is left."""
@@ -87,7 +86,7 @@ def fair_share_order(candidates: Mapping[int, Sequence[Job]], active: Mapping[in
     queues = {owner: list(jobs) for owner, jobs in candidates.items() if jobs}
     heap = [(active.get(o, 0), -jobs[0].priority, jobs[0].created_at, jobs[0].id, o) for o, jobs in queues.items()]
     heapq.heapify(heap)
-    picked: list[Job] = []
+    picked: list[Any] = []
     while heap and len(picked) < n:
         count, _, _, _, owner = heapq.heappop(heap)
         jobs = queues[owner]
@@ -105,7 +104,7 @@ def fair_share_order(candidates: Mapping[int, Sequence[Job]], active: Mapping[in
     return picked
 
 
-def _fits(job: Job, left: Mapping[str, float]) -> bool:
+def _fits(job: Any, left: Mapping[str, float]) -> bool:
     return all(getattr(job, name) <= left[name] for name in RESOURCE_FIELDS if name in left)
 
 
@@ -151,57 +150,61 @@ class JobQueue:
     def _claim(self, session: Session, worker_id: str, n: int, lease: timedelta,
                resources: Mapping[str, float] | None) -> list[ClaimedJob]:
         now = self.clock()
-        ready = [Job.status == JobStatus.queued, sa.or_(Job.not_before.is_(None), Job.not_before <= now)]
-        ready += [getattr(Job, name) <= value for name, value in (resources or {}).items()]
-        # Members with ready work and how many jobs each has leased or running: one index probe
-        # per member (few), not a scan of every queued job (many).
-        busy = aliased(Job)
-        active_count = (sa.select(sa.func.count()).select_from(busy)
-                        .where(busy.owner_id == User.id, busy.status.in_(JOB_ACTIVE)).scalar_subquery())
-        active = dict(session.execute(sa.select(User.id, active_count)
-                                      .where(sa.exists().where(*ready, Job.owner_id == User.id))).all())
-        if not active:
-            return []
-        # Lock each owner's first n ready jobs (skipping those other claimers hold), then pick.
-        candidates = {
-            owner: session.execute(sa.select(*CANDIDATE_COLUMNS).where(*ready, Job.owner_id == owner)
-                                   .order_by(Job.priority.desc(), Job.created_at, Job.id)
-                                   .limit(n).with_for_update(skip_locked=True)).all()
-            for owner in active
-        }
+        connection = session.connection()
+        limits = tuple(sorted(resources or {}))
+        params = {"now": now, "n": n, **(resources or {})}
+        candidates: dict[int, list[Any]] = {}
+        if connection.dialect.name == "postgresql":
+            rows = connection.execute(sql.candidates_postgres(limits), params).all()
+            active = {row.owner_id: row.active for row in rows}
+            for row in rows:
+                candidates.setdefault(row.owner_id, []).append(row)
+            for owned in candidates.values():  # LATERAL keeps a member's order only within its rows
+                owned.sort(key=lambda job: (-job.priority, job.created_at, job.id))
+        else:
+            owners, first_ready = sql.candidates_sqlite(limits)
+            active = dict(connection.execute(owners, params).all())
+            candidates = {owner: connection.execute(first_ready, params | {"owner": owner}).all() for owner in active}
         picked = [job.id for job in fair_share_order(candidates, active, n, resources)]
         if not picked:
             return []
-        leased = session.scalars(
-            sa.update(Job).where(Job.id.in_(picked))
-            .values(status=JobStatus.leased, attempts=Job.attempts + 1, worker_id=worker_id,
-                    lease_expires_at=now + lease, heartbeat_at=now, started_at=now, not_before=None, updated_at=now)
-            .returning(Job).execution_options(synchronize_session=False)).all()
-        graph.start_runs(session, picked, now)
-        return self._tickets(session, sorted(leased, key=lambda job: picked.index(job.id)))
+        leased = {job.id: job for job in connection.execute(
+            sql.LEASE, {"ids": picked, "worker_id": worker_id, "now": now, "lease_expires_at": now + lease})}
+        tickets = self._tickets(connection, [leased[job_id] for job_id in picked])
+        graph.start_runs(connection, {run_id for ticket in tickets for run_id in ticket.run_ids}, now)
+        return tickets
 
-    def _tickets(self, session: Session, jobs: list[Job]) -> list[ClaimedJob]:
-        """What workers need besides the payload: upstream results and artifacts, the runs served."""
+    def adopt(self, worker_id: str, lease_s: float | None = None) -> list[ClaimedJob]:
+        """The jobs still leased to `worker_id` (a previous process under that id died), with
+        their leases renewed: a restarted scheduler dispatches them again instead of waiting for
+        the leases to expire."""
+        def work(session: Session) -> list[ClaimedJob]:
+            now = self.clock()
+            lease = timedelta(seconds=lease_s or self.settings.lease_seconds)
+            connection = session.connection()
+            adopted = connection.execute(sql.ADOPT, {"worker": worker_id, "now": now,
+                                                     "lease_expires_at": now + lease}).all()
+            return self._tickets(connection, sorted(adopted, key=lambda job: job.id))
+        return self._run(work)
+
+    @staticmethod
+    def _tickets(connection: sa.Connection, jobs: Sequence[Any]) -> list[ClaimedJob]:
+        """What workers need besides the payload: upstream results and artifacts, the runs served.
+        `jobs` are rows of `claim_sql.TICKET_COLUMNS`."""
         ids = [job.id for job in jobs]
+        if not ids:
+            return []
         run_ids: dict[int, list[int]] = {i: [] for i in ids}
-        for job_id, run_id in session.execute(sa.select(RunJob.job_id, RunJob.run_id).where(RunJob.job_id.in_(ids))
-                                              .order_by(RunJob.run_id)):
+        for job_id, run_id in connection.execute(sql.RUNS_OF_JOBS, {"ids": ids}):
             run_ids[job_id].append(run_id)
-        deps = session.execute(sa.select(job_dependencies.c.job_id, Job.id, Job.key, Job.stage, Job.result)
-                               .join(Job, Job.id == job_dependencies.c.depends_on_id)
-                               .where(job_dependencies.c.job_id.in_(ids))).all()
-        artifacts: dict[int, list[dict[str, Any]]] = {dep.id: [] for dep in deps}
-        if deps:
-            for a in session.execute(sa.select(Artifact.job_id, Artifact.name, Artifact.kind, Artifact.uri,
-                                               Artifact.checksum, Artifact.size_bytes)
-                                     .where(Artifact.job_id.in_(list(artifacts))).order_by(Artifact.id)):
-                artifacts[a.job_id].append({"name": a.name, "kind": a.kind, "uri": a.uri, "checksum": a.checksum,
-                                            "size_bytes": a.size_bytes})
         upstream: dict[int, dict[str, dict[str, Any]]] = {i: {} for i in ids}
-        for dep in deps:
-            upstream[dep.job_id][dep.stage.value] = {"job_id": dep.id, "key": dep.key, "result": dep.result or {},
-                                                     "artifacts": artifacts[dep.id]}
-        return [ClaimedJob(id=job.id, key=job.key, stage=job.stage, payload=job.payload, resources=job.resources,
+        for row in connection.execute(sql.UPSTREAM, {"ids": ids}):
+            entry = upstream[row.for_job].setdefault(row.stage.value, {"job_id": row.id, "key": row.key,
+                                                                       "result": row.result or {}, "artifacts": []})
+            if row.artifact_uri is not None:
+                entry["artifacts"].append({name: row._mapping[f"artifact_{name}"] for name in sql.ARTIFACT_FIELDS})
+        return [ClaimedJob(id=job.id, key=job.key, stage=job.stage, payload=job.payload,
+                           resources={name: getattr(job, name) for name in RESOURCE_FIELDS},
                            attempt=job.attempts, max_attempts=job.max_attempts, priority=job.priority,
                            owner_id=job.owner_id, worker_id=job.worker_id or "",
                            lease_expires_at=job.lease_expires_at, upstream=upstream[job.id],

@@ -58,7 +58,7 @@ from service.db import Database
 from service.models import ExperimentSpecRecord, Job, Run, Sweep, User
 from service.queue import RESOURCE_FIELDS, ArtifactRecord, ClaimedJob, JobQueue
 from service.settings import Settings
-from service.states import JOB_ACTIVE, JOB_LIVE, RUN_FINAL, RunStatus, Stage
+from service.states import JOB_LIVE, RUN_FINAL, RunStatus, Stage
 from workers.ray_runtime import init_ray
 from workers.tasks import (
     MIB,
@@ -412,13 +412,9 @@ class Scheduler:
     def _adopt(self) -> None:
         """Jobs still leased to this worker id (a previous process under the same id died): renew
         their leases and dispatch them again."""
-        with self.db.read() as session:
-            jobs = list(session.scalars(sa.select(Job).where(Job.worker_id == self.worker_id,
-                                                             Job.status.in_(JOB_ACTIVE)).order_by(Job.id)))
-            tickets = self.queue._tickets(session, jobs) if jobs else []  # noqa: SLF001 - see report
+        tickets = self.queue.adopt(self.worker_id)
         for ticket in tickets:
-            if self.queue.heartbeat(ticket.id, self.worker_id):
-                self._add(ticket)
+            self._add(ticket)
         if tickets:
             log.info("re-adopted jobs %s leased to %s", [t.id for t in tickets], self.worker_id)
 

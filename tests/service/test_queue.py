@@ -195,3 +195,41 @@ def test_claim_respects_free_resources(db):
     assert train.resources == {"num_cpus": 2.0, "num_gpus": 1.0, "memory_mb": 4096}
     with pytest.raises(ValueError, match="resources"):
         queue.claim("w", resources={"gpus": 1})
+
+
+def test_tickets_carry_every_upstream_artifact_in_order_and_none_when_there_are_none(db):
+    alice, _ = make_user(db, "alice")
+    submit(db, alice, plan([chain("d")]))
+    queue = JobQueue(db, SETTINGS)
+    [collect] = queue.claim("w")
+    assert collect.upstream == {}
+    shards = [ArtifactRecord(name=f"shard-{i}", kind="shard", uri=f"file:///tmp/s{i}", checksum=f"sha256:{i}",
+                             size_bytes=i) for i in (2, 0, 1)]
+    queue.complete(collect.id, {"manifest": "m"}, shards)
+    [train] = queue.claim("w")
+    assert train.upstream["collect"]["result"] == {"manifest": "m"}
+    assert [a["name"] for a in train.upstream["collect"]["artifacts"]] == ["shard-2", "shard-0", "shard-1"]
+    assert train.upstream["collect"]["artifacts"][0] == {"name": "shard-2", "kind": "shard", "uri": "file:///tmp/s2",
+                                                         "checksum": "sha256:2", "size_bytes": 2}
+    queue.complete(train.id, {"checkpoint": "c"})  # no artifacts at all
+    [evaluate] = queue.claim("w")
+    assert evaluate.upstream == {"train": {"job_id": train.id, "key": train.key, "result": {"checkpoint": "c"},
+                                           "artifacts": []}}
+
+
+def test_adopt_renews_a_workers_leases_and_returns_its_tickets(db):
+    alice, _ = make_user(db, "alice")
+    submit(db, alice, plan([chain(f"d{i}") for i in range(3)]))
+    clock = Clock()
+    queue = JobQueue(db, SETTINGS, clock=clock)
+    mine = queue.claim("w1", n=2, lease_s=10)
+    [other] = queue.claim("w2", lease_s=10)
+    clock.advance(8)
+    adopted = queue.adopt("w1", lease_s=10)  # a restarted w1 takes its jobs back
+    assert [job.id for job in adopted] == sorted(job.id for job in mine)
+    assert [job.run_ids for job in adopted] == [job.run_ids for job in sorted(mine, key=lambda job: job.id)]
+    assert all(job.attempt == 1 and job.worker_id == "w1" for job in adopted)  # not a new attempt
+    clock.advance(5)  # past the first lease, within the renewed one
+    assert queue.requeue_expired() == [other.id]
+    assert {i: s for i, s in statuses(db).items() if i in {j.id for j in mine}} == {j.id: JobStatus.running for j in mine}
+    assert queue.adopt("nobody") == []

@@ -1,0 +1,93 @@
+"""The queue's hot-path SQL (claiming a job and building its ticket), built once, run with parameters.
+
+Building a SQLAlchemy statement costs more CPU than PostgreSQL needs to run it (about 1 ms of
+Python against 0.2-0.7 ms of database time per statement, measured here), and a claim runs five of
+them, so these are module constants (the candidate query cached per dialect and resource shape)
+executed as Core statements on the session's connection: no ORM objects on this path.
+
+Parameters: `now`, `n`, `worker_id` (`worker` for ADOPT), `lease_expires_at`, `ids` (an expanding list),
+and one per resource limit, named after the resource.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import sqlalchemy as sa
+
+from service.models import Artifact, Job, RunJob, User, job_dependencies
+from service.states import JOB_ACTIVE, JobStatus
+
+RESOURCE_FIELDS = ("num_cpus", "num_gpus", "memory_mb")
+# What the fair-share choice needs of each candidate (not the payload)
+CANDIDATE_COLUMNS = ("id", "owner_id", "priority", "created_at", *RESOURCE_FIELDS)
+# What a ClaimedJob needs of the job row
+TICKET_COLUMNS = ("id", "key", "stage", "payload", *RESOURCE_FIELDS, "attempts", "max_attempts", "priority",
+                  "owner_id", "worker_id", "lease_expires_at")
+ARTIFACT_FIELDS = ("name", "kind", "uri", "checksum", "size_bytes")  # what a worker gets of an upstream artifact
+
+jobs = Job.__table__
+users = User.__table__
+ids = sa.bindparam("ids", expanding=True)
+
+
+def _ready(limits: tuple[str, ...]) -> list[sa.ColumnElement[bool]]:
+    """Queued, past any retry backoff, and within each resource limit given."""
+    return [jobs.c.status == JobStatus.queued,
+            sa.or_(jobs.c.not_before.is_(None), jobs.c.not_before <= sa.bindparam("now")),
+            *(jobs.c[name] <= sa.bindparam(name) for name in limits)]
+
+
+def _first_ready(limits: tuple[str, ...], owner: sa.ColumnElement[int]) -> sa.Select:
+    """An owner's first `n` ready jobs in service order, locked, skipping those other claimers
+    hold (FOR UPDATE SKIP LOCKED on PostgreSQL; SQLite has no row locks and ignores it)."""
+    return (sa.select(*(jobs.c[name] for name in CANDIDATE_COLUMNS)).where(*_ready(limits), jobs.c.owner_id == owner)
+            .order_by(jobs.c.priority.desc(), jobs.c.created_at, jobs.c.id)
+            .limit(sa.bindparam("n")).with_for_update(skip_locked=True))
+
+
+def _active_count(owner: sa.ColumnElement[int]) -> sa.ScalarSelect:
+    """How many jobs the owner has leased or running (fair share serves the fewest first)."""
+    busy = jobs.alias("busy")
+    return (sa.select(sa.func.count()).select_from(busy)
+            .where(busy.c.owner_id == owner, busy.c.status.in_(JOB_ACTIVE)).scalar_subquery())
+
+
+@functools.cache
+def candidates_postgres(limits: tuple[str, ...]) -> sa.Select:
+    """One row per candidate: (active, *CANDIDATE_COLUMNS). For each member a LATERAL subquery
+    locks their first `n` ready jobs; members with nothing ready yield no rows."""
+    first = _first_ready(limits, users.c.id).lateral("first_ready")
+    return sa.select(_active_count(users.c.id).label("active"), first).select_from(users).join(first, sa.true())
+
+
+@functools.cache
+def candidates_sqlite(limits: tuple[str, ...]) -> tuple[sa.Select, sa.Select]:
+    """SQLite has no LATERAL: (members with ready work and their active counts, one member's
+    first `n`, for the parameter `owner`). The write transaction already excludes other claimers."""
+    owners = sa.select(users.c.id, _active_count(users.c.id)).where(
+        sa.exists().where(*_ready(limits), jobs.c.owner_id == users.c.id))
+    return owners, _first_ready(limits, sa.bindparam("owner"))
+
+
+LEASE = (sa.update(jobs).where(jobs.c.id.in_(ids))
+         .values(status=JobStatus.leased, attempts=jobs.c.attempts + 1, worker_id=sa.bindparam("worker_id"),
+                 lease_expires_at=sa.bindparam("lease_expires_at"), heartbeat_at=sa.bindparam("now"),
+                 started_at=sa.bindparam("now"), not_before=None, updated_at=sa.bindparam("now"))
+         .returning(*(jobs.c[name] for name in TICKET_COLUMNS)))
+
+ADOPT = (sa.update(jobs).where(jobs.c.worker_id == sa.bindparam("worker"), jobs.c.status.in_(JOB_ACTIVE))
+         .values(status=JobStatus.running, heartbeat_at=sa.bindparam("now"), updated_at=sa.bindparam("now"),
+                 lease_expires_at=sa.bindparam("lease_expires_at"))
+         .returning(*(jobs.c[name] for name in TICKET_COLUMNS)))
+
+RUNS_OF_JOBS = (sa.select(RunJob.__table__.c.job_id, RunJob.__table__.c.run_id)
+                .where(RunJob.__table__.c.job_id.in_(ids)).order_by(RunJob.__table__.c.run_id))
+
+# Each dependency of the jobs `ids` with its artifacts: one row per artifact (one with NULLs if none)
+_upstream, _artifacts, _deps = jobs.alias("upstream"), Artifact.__table__, job_dependencies
+UPSTREAM = (sa.select(_deps.c.job_id.label("for_job"), _upstream.c.id, _upstream.c.key, _upstream.c.stage,
+                      _upstream.c.result, *(_artifacts.c[name].label(f"artifact_{name}") for name in ARTIFACT_FIELDS))
+            .join(_upstream, _upstream.c.id == _deps.c.depends_on_id)
+            .outerjoin(_artifacts, _artifacts.c.job_id == _upstream.c.id)
+            .where(_deps.c.job_id.in_(ids)).order_by(_deps.c.job_id, _upstream.c.id, _artifacts.c.id))
