@@ -24,6 +24,7 @@ from hjepa_core.configs.experiment import STAGES, StageSpec, SweepSpec
 from service import graph
 from service.db import Database
 from service.models import ExperimentSpecRecord, Job, Run, RunJob, Sweep, User, job_dependencies, utcnow
+from service.queue import record_metrics
 from service.settings import Settings
 from service.states import RUN_LIVE, JobStatus, run_status
 
@@ -184,11 +185,32 @@ def store_sweep(session: Session, owner: User, plan: SweepPlan, *, max_attempts:
         {"run_id": run_id, "job_id": ids[s.key][0], "stage": s.stage}
         for run_id, run in zip(run_ids, plan.runs, strict=True) for s in run.stages
     ])
+    _copy_finished_metrics(session, plan, run_ids, ids, status_of)
     by_stage: dict[str, int] = {}
     for s in stages:
         by_stage[s.stage] = by_stage.get(s.stage, 0) + 1
     return StoredSweep(sweep_id=sweep.id, run_ids=run_ids, jobs_created=len(created),
                        jobs_reused=len(stages) - len(created), jobs_by_stage=by_stage)
+
+
+def _copy_finished_metrics(session: Session, plan: SweepPlan, run_ids: list[int],
+                           ids: dict[str, tuple[int, JobStatus]], status_of: dict[str, JobStatus]) -> None:
+    """A new run that reuses work which already succeeded gets that work's metrics now: they were
+    stored, when the job completed, only for the runs that needed it then."""
+    done = [ids[key][0] for key, status in status_of.items() if status == JobStatus.succeeded]
+    if not done:
+        return
+    results: dict[int, dict[str, Any]] = {}
+    for part in graph.chunks(done):
+        results |= dict(session.execute(sa.select(Job.id, Job.result).where(Job.id.in_(part))).all())
+    needing: dict[int, list[int]] = {}
+    for run_id, run in zip(run_ids, plan.runs, strict=True):
+        for stage in run.stages:
+            if status_of[stage.key] == JobStatus.succeeded:
+                needing.setdefault(ids[stage.key][0], []).append(run_id)
+    for job_id, runs in needing.items():
+        result = results.get(job_id) or {}
+        record_metrics(session, runs, result.get("metrics") or {}, step=int(result.get("step", 0)))
 
 
 def check_declared_size(document: dict[str, Any], limit: int) -> None:

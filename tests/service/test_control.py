@@ -5,7 +5,7 @@ from __future__ import annotations
 import sqlalchemy as sa
 
 from service import control
-from service.models import Job, Run, RunJob, Sweep
+from service.models import Job, Metric, Run, RunJob, Sweep
 from service.queue import JobQueue
 from service.settings import Settings
 from service.states import JobStatus, RunStatus
@@ -159,3 +159,27 @@ def test_shared_work_runs_at_the_highest_priority_asking_for_it(db):
         collect = session.get(Job, jobs_of(db, low.run_ids[0])["collect"])
         train = session.get(Job, jobs_of(db, low.run_ids[0])["train"])
     assert (collect.priority, train.priority) == (7, 0)  # only the shared dataset is raised
+
+
+def test_a_new_run_of_finished_work_gets_its_metrics(db):
+    alice, _ = make_user(db, "alice")
+    bob, _ = make_user(db, "bob")
+    first = submit(db, alice, plan([chain("d", seed=0)]))
+    queue = JobQueue(db, SETTINGS)
+    results = {"collect": {"metrics": {"dataset_bytes": 10}},
+               "train": {"metrics": {"loss": 0.5}, "step": 20},
+               "evaluate": {"metrics": {"success_rate": 0.75}, "step": 3}}
+    while jobs := queue.claim("w"):
+        assert queue.complete(jobs[0].id, results[jobs[0].stage])
+    # bob asks for the same work plus a new seed: his first run is done at once, with the numbers
+    second = submit(db, bob, plan([chain("d", seed=0), chain("d", seed=1)]))
+    assert run_status(db, second.run_ids) == [RunStatus.succeeded, RunStatus.running]  # its data is ready
+
+    def metrics(run_id):
+        with db.read() as session:
+            return sorted((m.key, m.step, m.value) for m in session.scalars(sa.select(Metric).where(Metric.run_id == run_id)))
+
+    expected = [("dataset_bytes", 0, 10.0), ("loss", 20, 0.5), ("success_rate", 3, 0.75)]
+    assert metrics(first.run_ids[0]) == expected
+    assert metrics(second.run_ids[0]) == expected
+    assert metrics(second.run_ids[1]) == [("dataset_bytes", 0, 10.0)]  # only the shared dataset is finished
