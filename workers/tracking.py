@@ -35,7 +35,11 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from mlflow import MlflowClient
+# MLflow 3 reports usage to its developers unless told not to; a lab's runs stay in the lab (and
+# these machines cannot reach the internet anyway). Set before mlflow is imported: it reads it then.
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+from mlflow import MlflowClient  # noqa: E402 - after the telemetry default above
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.exceptions import MlflowException
 from pydantic import BaseModel
@@ -82,7 +86,11 @@ class TrackingTarget(StrictModel):
 # Experiments, runs, params
 
 
+@functools.lru_cache(maxsize=16)
 def client_for(tracking_uri: str) -> MlflowClient:
+    """One client per tracking URI in each process. For a SQL store MLflow builds an engine and
+    checks its schema migrations in every new client (about 80 ms of CPU, measured here), which,
+    paid once per run, was most of the scheduler's overhead; clients are safe to share by threads."""
     return MlflowClient(tracking_uri=tracking_uri)
 
 
@@ -151,14 +159,20 @@ def ensure_run(
 
     A scheduler restarted between creating the MLflow run and storing its id finds the same run
     again. `tags` must name every one of RUN_TAGS."""
+    return _find_or_create_run(client, experiment_id, run_key, tags, run_name)[0]
+
+
+def _find_or_create_run(client: MlflowClient, experiment_id: str, run_key: str, tags: Mapping[str, Any],
+                        run_name: str | None) -> tuple[str, bool]:
+    """(run id, whether it was created just now)."""
     missing = [t for t in RUN_TAGS if t not in tags]
     if missing:
         raise ValueError(f"run tags missing {missing} (required: {list(RUN_TAGS)})")
     existing = find_run(client, experiment_id, run_key)
     if existing is not None:
-        return existing
+        return existing, False
     all_tags = {k: str(v) for k, v in tags.items()} | {RUN_KEY_TAG: run_key}
-    return client.create_run(experiment_id, tags=all_tags, run_name=run_name).info.run_id
+    return client.create_run(experiment_id, tags=all_tags, run_name=run_name).info.run_id, True
 
 
 def flatten_params(spec: BaseModel | Mapping[str, Any], prefix: str = "") -> dict[str, str]:
@@ -179,16 +193,25 @@ def flatten_params(spec: BaseModel | Mapping[str, Any], prefix: str = "") -> dic
 def log_params_once(client: MlflowClient, run_id: str, params: Mapping[str, Any]) -> int:
     """Log params that the run lacks; equal values already there are a no-op. Returns how many
     were new. A different value for a logged param raises ParamConflictError and logs nothing."""
-    params = {k: str(v) for k, v in params.items()}
-    too_long = [k for k, v in params.items() if len(v) > MAX_PARAM_VALUE_LENGTH]
-    if too_long:
-        raise ValueError(f"param values longer than {MAX_PARAM_VALUE_LENGTH} characters: {too_long}")
+    params = _param_strings(params)
     logged = client.get_run(run_id).data.params
     conflicts = {k: (logged[k], v) for k, v in params.items() if k in logged and logged[k] != v}
     if conflicts:
         detail = "; ".join(f"{k}: logged {old!r}, new {new!r}" for k, (old, new) in sorted(conflicts.items()))
         raise ParamConflictError(f"run {run_id} already has different values for params ({detail})")
-    new = [Param(k, v) for k, v in sorted(params.items()) if k not in logged]
+    return _log_params(client, run_id, {k: v for k, v in params.items() if k not in logged})
+
+
+def _param_strings(params: Mapping[str, Any]) -> dict[str, str]:
+    params = {k: str(v) for k, v in params.items()}
+    too_long = [k for k, v in params.items() if len(v) > MAX_PARAM_VALUE_LENGTH]
+    if too_long:
+        raise ValueError(f"param values longer than {MAX_PARAM_VALUE_LENGTH} characters: {too_long}")
+    return params
+
+
+def _log_params(client: MlflowClient, run_id: str, params: Mapping[str, str]) -> int:
+    new = [Param(k, v) for k, v in sorted(params.items())]
     for i in range(0, len(new), MAX_PARAMS_PER_BATCH):
         client.log_batch(run_id, params=new[i : i + MAX_PARAMS_PER_BATCH])
     return len(new)
@@ -206,14 +229,33 @@ def start_tracked_run(
     created), `code_version` (filled in when the caller has none), every spec field as a param,
     and the resolved config as `config.json`. Idempotent: calling it again returns the same run."""
     client = client_for(tracking_uri)
-    experiment_id = experiment_for_sweep(client, sweep_id)
-    tags = {"code_version": code_version(), "sweep": str(sweep_id)} | dict(tags)
-    run_id = ensure_run(client, experiment_id, run_key, tags, run_name)
-    log_params_once(client, run_id, flatten_params(spec))
+    params = _param_strings(flatten_params(spec))
     resolved = spec.model_dump(mode="json") if isinstance(spec, BaseModel) else dict(spec)
+    tags = {"code_version": code_version(), "sweep": str(sweep_id)} | dict(tags)
+    try:
+        experiment_id = _sweep_experiment(client, tracking_uri, sweep_id)
+        run_id, created = _find_or_create_run(client, experiment_id, run_key, tags, run_name)
+    except Exception:
+        _SWEEP_EXPERIMENTS.pop((tracking_uri, str(sweep_id)), None)  # deleted in the UI, say: look again
+        raise
+    if created:  # nothing logged yet: no need to read the run back (the common case, and half the cost)
+        _log_params(client, run_id, params)
+        client.log_dict(run_id, resolved, CONFIG_ARTIFACT)
+        return run_id
+    log_params_once(client, run_id, params)
     if CONFIG_ARTIFACT not in {f.path for f in client.list_artifacts(run_id)}:
         client.log_dict(run_id, resolved, CONFIG_ARTIFACT)
     return run_id
+
+
+_SWEEP_EXPERIMENTS: dict[tuple[str, str], str] = {}  # (tracking URI, sweep) -> experiment id, per process
+
+
+def _sweep_experiment(client: MlflowClient, tracking_uri: str, sweep_id: str | int) -> str:
+    key = (tracking_uri, str(sweep_id))
+    if key not in _SWEEP_EXPERIMENTS:
+        _SWEEP_EXPERIMENTS[key] = experiment_for_sweep(client, sweep_id)
+    return _SWEEP_EXPERIMENTS[key]
 
 
 def finish_run(tracking_uri: str, run_id: str, succeeded: bool) -> None:
@@ -273,6 +315,7 @@ class MlflowMetricLogger:
         self._metrics: dict[str, deque[Metric]] = {run_id: deque() for run_id in self.run_ids}
         self._ops: deque[Callable[[], object]] = deque()  # artifact uploads and tags, one run each
         self._resume_steps: dict[str, dict[str, int]] = {}  # run id -> metric -> last step before us
+        self._logged_before: dict[str, set[str]] = {}  # run id -> metrics it had when we first looked
         self._cond = threading.Condition()
         self._closing = False
         self._flushing = 0  # callers waiting in flush()
@@ -411,7 +454,7 @@ class MlflowMetricLogger:
                 batch = list(itertools.islice(queue, self.batch_size))
             if not batch:
                 continue
-            skip = self._steps_logged_before(run_id)
+            skip = self._steps_logged_before(run_id, {m.key for m in batch})
             fresh = [m for m in batch if m.step > skip.get(m.key, -1)]
             if fresh:
                 self._deliver(lambda: self._client.log_batch(run_id, metrics=fresh), len(fresh))
@@ -442,13 +485,18 @@ class MlflowMetricLogger:
         except FileNotFoundError as e:
             log.error("artifact vanished before its upload; skipped: %s", e)
 
-    def _steps_logged_before(self, run_id: str) -> dict[str, int]:
+    def _steps_logged_before(self, run_id: str, keys: set[str]) -> dict[str, int]:
+        """The last step logged to the run before us, per metric of `keys` (-1: none). Reads the
+        run once, and a metric's history only if that metric was logged before (a resumed job):
+        a later stage of the same run logs other metrics and reads no history at all."""
         if run_id not in self._resume_steps:
-            keys = self._client.get_run(run_id).data.metrics
-            self._resume_steps[run_id] = {
-                key: max(m.step for m in self._client.get_metric_history(run_id, key)) for key in keys
-            }
-        return self._resume_steps[run_id]
+            self._logged_before[run_id] = set(self._client.get_run(run_id).data.metrics)  # may raise: retried
+            self._resume_steps[run_id] = {}
+        known = self._resume_steps[run_id]
+        for key in keys - known.keys():
+            history = self._client.get_metric_history(run_id, key) if key in self._logged_before[run_id] else []
+            known[key] = max((m.step for m in history), default=-1)
+        return known
 
     def _upload(self, run_id: str, path: Path, name: str | None) -> None:
         name = name or path.name

@@ -132,6 +132,27 @@ def test_metrics_by_step_fan_out_and_resume_without_duplicates(tracking_uri):
     assert history(tracking_uri, run_a, "loss") == [(s, 1.0 / (s + 1)) for s in range(15)]
 
 
+def test_a_later_stage_of_the_run_reads_no_metric_history(mlflow_server):
+    run_id = new_run(mlflow_server.uri, "s10")
+    with MlflowMetricLogger(mlflow_server.uri, run_id) as train:
+        train.log_metrics({"loss": 1.0}, 0)
+    before = mlflow_server.requests_to("/metrics/get-history")
+    with MlflowMetricLogger(mlflow_server.uri, run_id) as evaluate:  # other metrics: nothing to resume
+        evaluate.log_metrics({"success_rate": 0.5}, 3)
+    assert mlflow_server.requests_to("/metrics/get-history") == before
+    with MlflowMetricLogger(mlflow_server.uri, run_id) as retried:  # the training again: its history counts
+        retried.log_metrics({"loss": 0.5}, 0)
+        retried.log_metrics({"loss": 0.25}, 1)
+    assert mlflow_server.requests_to("/metrics/get-history") == before + 1
+    assert history(mlflow_server.uri, run_id, "loss") == [(0, 1.0), (1, 0.25)]
+    assert history(mlflow_server.uri, run_id, "success_rate") == [(3, 0.5)]
+
+
+def test_client_is_made_once_per_tracking_uri(local_store, tmp_path):
+    assert client_for(local_store) is client_for(local_store)
+    assert client_for(f"sqlite:///{tmp_path / 'other.db'}") is not client_for(local_store)
+
+
 def test_artifacts_and_links_reach_the_run(tracking_uri, tmp_path):
     run_id = new_run(tracking_uri, "s5")
     gif = tmp_path / "episode.gif"
