@@ -44,7 +44,7 @@ BASELINE_BASE: dict[str, Any] = {
 }
 ONE_CORE = {"num_cpus": 1, "memory_mb": 512}
 RESOURCES = {"collect": ONE_CORE, "train": ONE_CORE, "evaluate": ONE_CORE}
-POLL_S = 0.25  # how often the benchmark looks whether the sweep is done
+POLL_S = 0.05  # how often the benchmark looks whether the sweep is done (its delay counts in service_s)
 TIMEOUT_S = 1800.0
 
 

@@ -12,7 +12,8 @@ Each turn of the loop:
    `set_mlflow_run_id`; idempotent, so a restart finds the run instead of duplicating it). This
    happens in a small thread pool, so a slow or unreachable MLflow never stalls the loop.
 4. Dispatch the job as Ray tasks with `ray_options(resources)`: a collection fans out over its
-   shards, then one finalize task; training and evaluation are one task each.
+   shards (at once: they log nothing to MLflow), then one finalize task; training and evaluation
+   are one task each, dispatched once the runs' MLflow runs exist.
 5. Record outcomes: `complete` (stores the result, the artifacts and the metrics in SQL for every
    run of the job, so they are kept even when MLflow is down; releases the dependants) or `fail`
    (retryable unless the stage refused its input). A run that reached a final state gets its
@@ -250,7 +251,7 @@ def run_name(sweep_name: str, cell: int, params: dict[str, Any], seed: int) -> s
 
 
 class Phase(StrEnum):
-    preparing = "preparing"  # waiting for the runs' MLflow runs
+    preparing = "preparing"  # waiting for the runs' MLflow runs before the final task
     shards = "shards"  # collection: the shard tasks
     final = "final"  # the task whose result is the job's result
 
@@ -290,6 +291,7 @@ class Scheduler:
         self._owner_of: dict[ray.ObjectRef, int] = {}
         self._lock = threading.Lock()  # guards _flights against the lease keeper
         self._stop = threading.Event()
+        self._wake = threading.Event()  # set by `wake()` and `stop()`: an idle turn ends early
         self._threads: list[threading.Thread] = []
         self._ready = False
         self._last_requeue = 0.0
@@ -329,6 +331,7 @@ class Scheduler:
         """Stop the threads and cancel the tasks in flight. Their jobs stay leased to this worker
         id: a scheduler restarted under it re-adopts them; otherwise their leases expire."""
         self._stop.set()
+        self._wake.set()
         for thread in self._threads:
             thread.join(timeout)
         self._threads = []
@@ -341,6 +344,11 @@ class Scheduler:
         if self._ready:
             self.tracking.close()
             self._ready = False
+
+    def wake(self) -> None:
+        """New work was queued (a sweep submitted or retried beside us): claim now, not at the next poll."""
+        self._next_claim = 0.0
+        self._wake.set()
 
     def run_until_idle(self, timeout: float) -> bool:
         """Work (or, when started, wait) until no job is live in the database and nothing is in
@@ -408,6 +416,11 @@ class Scheduler:
         with self._lock:
             self._flights[job.id] = flight
         log.info("job %s (%s) claimed, attempt %s/%s", job.id, job.stage, job.attempt, job.max_attempts)
+        if job.stage == Stage.collect:  # shard tasks log nothing to MLflow: start them at once
+            try:
+                self._submit_shards(flight)
+            except Exception as error:  # e.g. an invalid payload (shard_count validates it)
+                self._fail(flight, error)
 
     def _adopt(self) -> None:
         """Jobs still leased to this worker id (a previous process under the same id died): renew
@@ -452,28 +465,32 @@ class Scheduler:
             except Exception as error:  # e.g. an invalid payload (shard_count validates it)
                 self._fail(flight, error)
 
+    def _submit_shards(self, flight: InFlight) -> None:
+        job = flight.job
+        options = ray_options(job.resources)
+        refs = [run_collect_shard.options(**options).remote(job.payload, job.key, shard, self.store_uri)
+                for shard in range(shard_count(job.payload))]
+        self._started(flight, Phase.shards, refs)
+
     def _submit(self, flight: InFlight) -> None:
-        """Start the tasks of the flight's next phase."""
+        """Start the job's final task (the one that logs to MLflow): the flight's tracking is known."""
         job, store = flight.job, self.store_uri
         options = ray_options(job.resources)
-        if job.stage == Stage.collect and flight.phase == Phase.preparing:
-            flight.phase = Phase.shards
-            refs = [run_collect_shard.options(**options).remote(job.payload, job.key, shard, store)
-                    for shard in range(shard_count(job.payload))]
-        elif job.stage == Stage.collect:
-            flight.phase = Phase.final
+        if job.stage == Stage.collect:
             refs = [run_finalize_collect.options(**options).remote(job.payload, job.key, store, flight.tracking)]
         elif job.stage == Stage.train:
-            flight.phase = Phase.final
             dataset = upstream_key(job, Stage.collect)
             refs = [run_train.options(**options).remote(job.payload, job.key, dataset, store, flight.tracking)]
         else:
-            flight.phase = Phase.final
             checkpoint = upstream_key(job, Stage.train) if Stage.train.value in job.upstream else None
             refs = [run_evaluate.options(**options).remote(job.payload, job.key, checkpoint, store, flight.tracking)]
+        self._started(flight, Phase.final, refs)
+
+    def _started(self, flight: InFlight, phase: Phase, refs: list[ray.ObjectRef]) -> None:
         with self._lock:
+            flight.phase = phase
             flight.refs = refs
-            self._owner_of.update({ref: job.id for ref in refs})
+            self._owner_of.update({ref: flight.job.id for ref in refs})
 
     def _collect(self, wait_s: float) -> None:
         """Wait up to `wait_s` for any task, then take in every task that finished. While jobs are
@@ -486,7 +503,8 @@ class Scheduler:
             wait_s = 0.0
         if not refs:
             if not preparing:
-                self._stop.wait(wait_s)
+                self._wake.wait(wait_s)
+                self._wake.clear()
             return
         if wait_s:
             ray.wait(refs, num_returns=1, timeout=wait_s, fetch_local=False)
@@ -513,10 +531,8 @@ class Scheduler:
         if flight.refs:
             return  # shards still running
         if flight.phase == Phase.shards:
-            try:
-                self._submit(flight)
-            except Exception as error:
-                self._fail(flight, error)
+            with self._lock:  # the finalize task goes out once the runs' MLflow runs are ready
+                flight.phase = Phase.preparing
             return
         self._complete(flight, results[-1])
 

@@ -33,6 +33,12 @@ def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
+def wake_services(request: Request) -> None:
+    """Tell the services beside the API (the scheduler) that new jobs were queued."""
+    for service in getattr(request.app.state, "services", ()):
+        service.wake()
+
+
 def get_session(request: Request, db: Annotated[Database, Depends(get_db)]) -> Iterator[Session]:
     session = db.session(write=request.method not in SAFE_METHODS)
     try:

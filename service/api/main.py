@@ -28,6 +28,9 @@ class BackgroundService(Protocol):
 
     def stop(self) -> None: ...
 
+    def wake(self) -> None:
+        """New jobs were queued through the API: a scheduler looks now rather than at its next poll."""
+
 
 def create_app(settings: Settings | None = None, services: Sequence[BackgroundService] = (),
                db: Database | None = None) -> FastAPI:
@@ -51,6 +54,7 @@ def create_app(settings: Settings | None = None, services: Sequence[BackgroundSe
                   description="Sweeps of H-JEPA experiments: submit, watch, cancel, retry, query results.")
     app.state.settings = settings
     app.state.db = database
+    app.state.services = tuple(services)
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     for module in (health, users, sweeps, runs, jobs, artifacts, fits):

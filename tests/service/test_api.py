@@ -187,3 +187,34 @@ def test_concurrent_requests_with_one_idempotency_key_create_one_sweep(client, m
     assert [r.status_code for r in results] == [202] * 4
     assert len({r.json()["sweep_id"] for r in results}) == 1
     assert row_counts(app.state.db)["sweeps"] == 1
+
+
+def test_new_work_wakes_the_services_beside_the_api(settings, db, members):
+    """A scheduler in the same process claims a submitted or retried sweep at once, not at its next poll."""
+    from fastapi.testclient import TestClient
+
+    from service.api.main import create_app
+
+    class Recorder:
+        def __init__(self):
+            self.calls = []
+
+        def start(self, db, settings):
+            self.calls.append("start")
+
+        def stop(self):
+            self.calls.append("stop")
+
+        def wake(self):
+            self.calls.append("wake")
+
+    recorder = Recorder()
+    alice = members["alice"]
+    with TestClient(create_app(settings, services=[recorder], db=db)) as client:
+        created = post_sweep(client, alice, sweep_yaml("woken")).json()
+        assert recorder.calls == ["start", "wake"]
+        assert post_sweep(client, alice, "not: [valid").status_code == 422  # nothing queued: no wake
+        client.post(f"/sweeps/{created['sweep_id']}/retry-failed", headers=alice.headers).raise_for_status()
+        client.post(f"/runs/{created['run_ids'][0]}/retry", headers=alice.headers).raise_for_status()
+        assert recorder.calls == ["start", "wake", "wake", "wake"]
+    assert recorder.calls[-1] == "stop"

@@ -5,10 +5,10 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import sqlalchemy as sa
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 
 from service import auth, control, crud
-from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep
+from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, wake_services
 from service.api.errors import NotFound
 from service.api.schemas import MetricOut, Outcome, Page, RunDetail, RunOut
 from service.models import ExperimentSpecRecord, Job, Metric, Run, RunJob, User
@@ -78,9 +78,10 @@ def cancel_run(run_id: IdPath, user: CurrentUser, session: SessionDep) -> contro
 
 
 @router.post("/runs/{run_id}/retry", response_model=Outcome)
-def retry_run(run_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+def retry_run(run_id: IdPath, request: Request, user: CurrentUser, session: SessionDep) -> control.Outcome:
     run = _run(session, run_id)
     auth.require_owner(user, run.owner_id, "this run")
     outcome = control.retry_failed(session, [run.id])
     session.commit()
+    wake_services(request)
     return outcome

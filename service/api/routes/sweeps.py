@@ -10,7 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 
 from hjepa_core.configs.experiment import SweepSpec, parse_document
 from service import auth, control, crud
-from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep
+from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep, wake_services
 from service.api.errors import NotFound, UnsupportedMediaType
 from service.api.schemas import Outcome, Page, SweepCreated, SweepDetail, SweepOut
 from service.models import IDEMPOTENCY_KEY_LENGTH, Sweep, User
@@ -81,6 +81,7 @@ async def create_sweep(
         return submit_sweep(db, user, spec, settings, idempotency_key, request_hash(body))
 
     stored = await run_in_threadpool(submit)
+    wake_services(request)
     response.headers["Location"] = f"/sweeps/{stored.sweep_id}"
     return _created(stored)
 
@@ -119,10 +120,11 @@ def cancel_sweep(sweep_id: IdPath, user: CurrentUser, session: SessionDep) -> co
 
 
 @router.post("/sweeps/{sweep_id}/retry-failed", response_model=Outcome)
-def retry_failed(sweep_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+def retry_failed(sweep_id: IdPath, request: Request, user: CurrentUser, session: SessionDep) -> control.Outcome:
     """Re-queue only the failed runs (their failed jobs and what waited on them)."""
     sweep = _sweep(session, sweep_id)
     auth.require_owner(user, sweep.owner_id, "this sweep")
     outcome = control.retry_sweep(session, sweep)
     session.commit()
+    wake_services(request)
     return outcome
