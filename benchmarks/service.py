@@ -9,6 +9,10 @@ of its own: Ray's worker processes have imported the stage code and, through the
 the MLflow store (one-time costs of a long-running service, a few seconds per worker on first use).
 `ratio` = service_s / plain_ray_s (target <= 1.2).
 
+The machine is shared and noisy, so the two paths alternate for `--rounds` rounds (new seeds
+each round, so the service never reuses an earlier round's work) and the JSON gives the medians
+(`ratio`: the median of the rounds' ratios) with every round's figures beside them.
+
 The sweep: `--learned` tiny learned chains (collect over 2 shards -> train -> evaluate, Reach,
 nano preset, 16x16 pixels; one chain per data seed) and `--baselines` evaluations of the manual
 MPC baseline (one per run seed): 3 x 10 + 25 = 55 jobs by default.
@@ -20,6 +24,7 @@ import argparse
 import json
 import random
 import resource
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -44,7 +49,7 @@ BASELINE_BASE: dict[str, Any] = {
 }
 ONE_CORE = {"num_cpus": 1, "memory_mb": 512}
 RESOURCES = {"collect": ONE_CORE, "train": ONE_CORE, "evaluate": ONE_CORE}
-POLL_S = 0.05  # how often the benchmark looks whether the sweep is done (its delay counts in service_s)
+POLL_S = 0.1  # how often the benchmark looks whether the sweep is done (its delay counts in service_s)
 TIMEOUT_S = 1800.0
 
 
@@ -52,6 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learned", type=int, default=10, help="learned chains (3 jobs each)")
     parser.add_argument("--baselines", type=int, default=25, help="MPC baseline evaluations (1 job each)")
     parser.add_argument("--cpus", type=int, default=None, help="local Ray CPUs (default: all)")
+    parser.add_argument("--rounds", type=int, default=5, help="plain Ray and the service, alternating")
     parser.add_argument("--data-dir", type=Path, default=None, help="keep the service's data here (default: a "
                                                                     "temporary folder)")
 
@@ -226,33 +232,54 @@ def run(args: argparse.Namespace) -> dict:
 
     from workers.ray_runtime import init_ray, shutdown_ray
 
-    specs = sweeps(args.learned, args.baselines, random.Random())
-    stages = stage_plan(specs)
+    if args.rounds < 1:
+        raise ValueError(f"--rounds must be at least 1, got {args.rounds}")
+    rng = random.Random()
+    rounds = [sweeps(args.learned, args.baselines, rng) for _ in range(args.rounds)]
+    plain: list[float] = []
+    service: list[float] = []
+    plain_cpu: list[float] = []
+    service_cpu: list[float] = []
+    statuses: dict[str, int] = {}
     with tempfile.TemporaryDirectory(prefix="hjepa-bench-service-") as tmp:
         data_dir = args.data_dir or Path(tmp) / "service"
         init_ray(num_cpus=args.cpus, log_to_driver=False)
         try:
             cpus = int(ray.cluster_resources().get("CPU", 1))
             plain_ray(stage_plan(warm_up_sweeps(cpus)), (Path(tmp) / "warm-up").as_uri())
-            cpu = resource.getrusage(resource.RUSAGE_SELF)
-            plain_s = plain_ray(stages, (Path(tmp) / "plain").as_uri())
-            plain_cpu = _cpu_since(cpu)
-            service_s, statuses, service_cpu = through_service(specs, warm_up_sweeps(cpus), data_dir)
+            for i, specs in enumerate(rounds):
+                cpu = resource.getrusage(resource.RUSAGE_SELF)
+                plain.append(plain_ray(stage_plan(specs), (Path(tmp) / f"plain-{i}").as_uri()))
+                plain_cpu.append(_cpu_since(cpu))
+                warm_up = warm_up_sweeps(cpus) if i == 0 else []
+                elapsed, round_statuses, cpu_s = through_service(specs, warm_up, data_dir)
+                service.append(elapsed)
+                service_cpu.append(cpu_s)
+                for status, count in round_statuses.items():
+                    statuses[status] = statuses.get(status, 0) + count
         finally:
             shutdown_ray()
+    stages = stage_plan(rounds[0])
     counts: dict[str, int] = {}
     for stage in stages:
         counts[stage.stage] = counts.get(stage.stage, 0) + 1
+    ratios = [s / p for s, p in zip(service, plain, strict=True)]
+    service_s, plain_s = statistics.median(service), statistics.median(plain)
     return {
         "jobs": len(stages),
         "jobs_by_stage": counts,
         "runs": args.learned + args.baselines,
         "ray_cpus": cpus,
+        "rounds": args.rounds,
         "service_s": round(service_s, 2),
         "plain_ray_s": round(plain_s, 2),
-        "ratio": round(service_s / plain_s, 3),
+        "ratio": round(statistics.median(ratios), 3),
+        "ratios": [round(r, 3) for r in ratios],
+        "service_s_rounds": [round(x, 2) for x in service],
+        "plain_ray_s_rounds": [round(x, 2) for x in plain],
         "overhead_per_job_s": round((service_s - plain_s) / len(stages), 3),
-        "driver_cpu_s": {"plain_ray": round(plain_cpu, 2), "service": round(service_cpu, 2)},
+        "driver_cpu_s": {"plain_ray": round(statistics.median(plain_cpu), 2),
+                         "service": round(statistics.median(service_cpu), 2)},
         "service_mlflow": "embedded SQLite store (every run tracked)",
         "plain_ray_mlflow": "none",
         "job_statuses": statuses,

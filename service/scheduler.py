@@ -100,7 +100,8 @@ class SchedulerConfig(BaseSettings):
                                description="claim up to this much of the cluster's capacity beyond it, so Ray has "
                                            "the next tasks queued when running ones finish (0: exactly the capacity)")
     mlflow_retry_seconds: float = Field(30.0, ge=0, description="after an MLflow failure, leave it alone this long")
-    tracking_threads: int = Field(4, ge=1, description="threads that create and end MLflow runs")
+    tracking_threads: int = Field(4, ge=1, description="threads that create and end MLflow runs on an MLflow server "
+                                                       "(a local SQLite store always gets one)")
     requeue_every_seconds: float = Field(1.0, gt=0, description="how often expired leases are returned to the queue")
 
 
@@ -142,7 +143,10 @@ class RunTracking:
         self.queue = queue
         self.tracking_uri = tracking_uri
         self.retry_s = config.mlflow_retry_seconds
-        self.pool = ThreadPoolExecutor(config.tracking_threads, thread_name_prefix="hjepa-tracking")
+        # A SQLite store takes one writer at a time: more threads only contend for its lock (measured
+        # here, 4 threads spent 53 ms of CPU per run created against 28 ms for one). A server gets the pool.
+        threads = 1 if tracking_uri.startswith(SQLITE_PREFIX) else config.tracking_threads
+        self.pool = ThreadPoolExecutor(threads, thread_name_prefix="hjepa-tracking")
         self.known: dict[int, str] = {}  # run row id -> MLflow run id
         self.unfinished: set[int] = set()  # final runs whose MLflow run has not been ended yet
         self.down_until = 0.0

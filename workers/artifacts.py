@@ -152,6 +152,11 @@ class ArtifactStore(ABC):
         """A persistent work directory for `key` that survives a retried job until published."""
 
     @abstractmethod
+    def mark(self, key: str) -> bool:
+        """Leave the mark `key` (an empty entry, never published). True if this call made it;
+        False if it was there already (an earlier attempt of the same work left it)."""
+
+    @abstractmethod
     def publish(self, key: str, source: Path, meta: dict[str, Any] | None = None) -> Completion:
         """Checksum `source`, write its marker and move it into place atomically. If the key is
         already complete (a retry, or a concurrent duplicate won), `source` is discarded and the
@@ -225,6 +230,15 @@ class LocalArtifactStore(ArtifactStore):
         directory = self.root / STAGING_DIR / Path(*_validate_key(key))
         directory.mkdir(parents=True, exist_ok=True)
         return directory
+
+    def mark(self, key: str) -> bool:
+        directory = self.root / STAGING_DIR / Path(*_validate_key(key))
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            directory.mkdir()  # atomic: of two concurrent deliveries, one makes it
+        except FileExistsError:
+            return False
+        return True
 
     def _scratch_dir(self, key: str) -> Path:
         name = "-".join(_validate_key(key)) + "-" + uuid.uuid4().hex[:12]

@@ -38,6 +38,7 @@ from workers.artifacts import ArtifactStore, artifact_key, open_store  # noqa: E
 from workers.tracking import MlflowMetricLogger, TrackingTarget  # noqa: E402
 
 DATASET, CHECKPOINT, EVALUATION = "dataset", "checkpoint", "evaluation"  # artifact kinds
+TRACKED = "tracked"  # marks (`ArtifactStore.mark`) of jobs whose stage has started logging to MLflow
 RESULT_FILE = "result.json"  # the task's result, stored inside its artifact: a retry returns it as is
 FINAL_CHECKPOINT = "final.pt"  # hjepa_core.training's name for the finished run's checkpoint
 PERIODIC_CHECKPOINTS = "ckpt-*.pt"
@@ -88,7 +89,7 @@ def finalize_collect_stage(
         }
         _write_result(staging, result)
         store.publish(akey, staging, meta={"stage": "collect", "dataset_hash": manifest.dataset_hash})
-        logger = _logger(tracking)
+        logger = stage_logger(tracking, store, key)
         _link(logger, store, akey)
         _close(logger)
     return _result(store, akey)
@@ -115,7 +116,7 @@ def train_stage(
         final = work / FINAL_CHECKPOINT
         resume_from = None if final.exists() else latest_checkpoint(work)
         if not final.exists():
-            logger = _logger(tracking)
+            logger = stage_logger(tracking, store, key)
             try:
                 final = train(spec, dataset, work, resume_from=resume_from, logger=logger)
                 _link(logger, store, akey, FINAL_CHECKPOINT)
@@ -162,7 +163,7 @@ def evaluate_stage(
         if checkpoint_key is not None:
             checkpoint = store.open_dir(artifact_key(CHECKPOINT, checkpoint_key)) / FINAL_CHECKPOINT
         with store.writer(akey, meta={"stage": "evaluate"}) as out:
-            logger = _logger(tracking)
+            logger = stage_logger(tracking, store, key)
             try:
                 report = evaluate(spec, checkpoint, logger=logger, media_dir=out / "media")
                 _link(logger, store, akey)
@@ -224,11 +225,15 @@ def latest_checkpoint(directory: Path) -> Path | None:
 # Helpers
 
 
-def _logger(tracking: Mapping[str, Any] | None) -> MetricLogger:
+def stage_logger(tracking: Mapping[str, Any] | None, store: ArtifactStore, key: str) -> MetricLogger:
+    """The stage's MLflow logger. Only when an earlier execution of this job may have logged
+    already (a Ray or queue retry, a revived or re-adopted job: all find the job's mark) must it
+    read each run back to skip the steps already there, which costs as much as the logging."""
     target = TrackingTarget.model_validate(tracking) if tracking is not None else None
     if target is None or not target.run_ids:
         return NullLogger()
-    return MlflowMetricLogger(target.tracking_uri, target.run_ids)
+    first = store.mark(artifact_key(TRACKED, key))
+    return MlflowMetricLogger(target.tracking_uri, target.run_ids, resume=not first)
 
 
 def _close(logger: MetricLogger) -> dict[str, Any]:

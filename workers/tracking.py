@@ -239,8 +239,8 @@ def start_tracked_run(
         _SWEEP_EXPERIMENTS.pop((tracking_uri, str(sweep_id)), None)  # deleted in the UI, say: look again
         raise
     if created:  # nothing logged yet: no need to read the run back (the common case, and half the cost)
+        client.log_dict(run_id, resolved, CONFIG_ARTIFACT)  # first: MLflow reads the run, still without params
         _log_params(client, run_id, params)
-        client.log_dict(run_id, resolved, CONFIG_ARTIFACT)
         return run_id
     log_params_once(client, run_id, params)
     if CONFIG_ARTIFACT not in {f.path for f in client.list_artifacts(run_id)}:
@@ -279,6 +279,7 @@ class MlflowMetricLogger:
     Resuming: give it the run ids of existing MLflow runs (a retried job does). On its first
     contact with each run the logger reads the last step logged per metric and skips points at or
     before it, so a training job that resumes from a checkpoint does not log those steps twice.
+    `resume=False` (the caller knows nothing of its own was logged before) skips that read.
     """
 
     def __init__(
@@ -291,6 +292,7 @@ class MlflowMetricLogger:
         max_buffered: int = 200_000,
         retry_initial_s: float = 1.0,
         retry_max_s: float = 30.0,
+        resume: bool = True,
     ) -> None:
         if not 1 <= batch_size <= MAX_METRICS_PER_BATCH:
             raise ValueError(f"batch_size must be in [1, {MAX_METRICS_PER_BATCH}], got {batch_size}")
@@ -307,13 +309,15 @@ class MlflowMetricLogger:
         self.max_buffered = max_buffered
         self.retry_initial_s = retry_initial_s
         self.retry_max_s = retry_max_s
+        self.resume = resume
         self.last: dict[str, float] = {}  # the latest value of each metric, for the stage's result
         self.dropped = 0  # metrics lost to the buffer bound, refused by MLflow, or undelivered at close
         self.failed_attempts = 0
         self.last_error: str | None = None
         self._client = client_for(tracking_uri)
         self._metrics: dict[str, deque[Metric]] = {run_id: deque() for run_id in self.run_ids}
-        self._ops: deque[Callable[[], object]] = deque()  # artifact uploads and tags, one run each
+        self._ops: deque[Callable[[], object]] = deque()  # artifact uploads, one run each
+        self._tags: dict[str, dict[str, str]] = {run_id: {} for run_id in self.run_ids}  # sent with the metrics
         self._resume_steps: dict[str, dict[str, int]] = {}  # run id -> metric -> last step before us
         self._logged_before: dict[str, set[str]] = {}  # run id -> metrics it had when we first looked
         self._cond = threading.Condition()
@@ -350,8 +354,10 @@ class MlflowMetricLogger:
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         """Tag every run, e.g. `artifact.checkpoint = file:///...` (a link to an artifact too big to copy)."""
-        batch = [RunTag(k, str(v)) for k, v in tags.items()]
-        self._queue_ops([functools.partial(self._client.log_batch, run_id, tags=batch) for run_id in self.run_ids])
+        with self._cond:  # they ride along with the run's next batch of metrics: one request, not two
+            for pending in self._tags.values():
+                pending.update({k: str(v) for k, v in tags.items()})
+            self._cond.notify_all()
 
     def _queue_ops(self, ops: list[Callable[[], object]]) -> None:
         with self._cond:
@@ -394,6 +400,8 @@ class MlflowMetricLogger:
             for queue in self._metrics.values():
                 queue.clear()
             self._ops.clear()
+            for pending in self._tags.values():
+                pending.clear()
             self._cond.notify_all()
         self._thread.join(timeout=5.0)
         return delivered
@@ -407,7 +415,7 @@ class MlflowMetricLogger:
     # The sending thread (all `_` methods below expect the caller to hold `_cond` unless noted)
 
     def _pending(self) -> int:
-        return sum(len(q) for q in self._metrics.values()) + len(self._ops)
+        return sum(len(q) for q in self._metrics.values()) + len(self._ops) + sum(map(len, self._tags.values()))
 
     def _full_batch(self) -> bool:
         return any(len(q) >= self.batch_size for q in self._metrics.values())
@@ -415,7 +423,8 @@ class MlflowMetricLogger:
     def _due(self, interval_ends: float) -> bool:
         if not self._pending():
             return False
-        return bool(self._flushing or self._ops or self._full_batch() or time.monotonic() >= interval_ends)
+        tags = any(self._tags.values())
+        return bool(self._flushing or self._ops or tags or self._full_batch() or time.monotonic() >= interval_ends)
 
     def _run(self) -> None:
         pause = self.retry_initial_s
@@ -447,21 +456,27 @@ class MlflowMetricLogger:
                     self._cond.notify_all()
 
     def _send_some(self) -> None:
-        """Send every run one batch of metrics, then the queued uploads and tags (without the lock held).
-        Raises on a transient error; what was not sent stays queued."""
+        """Send every run one batch of metrics with its pending tags, then the queued uploads
+        (without the lock held). Raises on a transient error; what was not sent stays queued."""
         for run_id, queue in self._metrics.items():
             with self._cond:
                 batch = list(itertools.islice(queue, self.batch_size))
-            if not batch:
+                tags = dict(itertools.islice(self._tags[run_id].items(), MAX_PARAMS_PER_BATCH))
+            if not batch and not tags:
                 continue
-            skip = self._steps_logged_before(run_id, {m.key for m in batch})
+            skip = self._steps_logged_before(run_id, {m.key for m in batch}) if batch else {}
             fresh = [m for m in batch if m.step > skip.get(m.key, -1)]
-            if fresh:
-                self._deliver(lambda: self._client.log_batch(run_id, metrics=fresh), len(fresh))
+            if fresh or tags:
+                run_tags = [RunTag(k, v) for k, v in tags.items()]
+                self._deliver(lambda: self._client.log_batch(run_id, metrics=fresh, tags=run_tags), len(fresh))
             with self._cond:  # the batch is still the queue's head, unless the bound dropped some of it
                 for metric in batch:
                     if queue and queue[0] is metric:
                         queue.popleft()
+                pending = self._tags[run_id]
+                for key, value in tags.items():
+                    if pending.get(key) == value:  # not set again meanwhile
+                        del pending[key]
         while True:
             with self._cond:
                 if not self._ops:
@@ -489,6 +504,8 @@ class MlflowMetricLogger:
         """The last step logged to the run before us, per metric of `keys` (-1: none). Reads the
         run once, and a metric's history only if that metric was logged before (a resumed job):
         a later stage of the same run logs other metrics and reads no history at all."""
+        if not self.resume:
+            return {}
         if run_id not in self._resume_steps:
             self._logged_before[run_id] = set(self._client.get_run(run_id).data.metrics)  # may raise: retried
             self._resume_steps[run_id] = {}

@@ -143,3 +143,12 @@ def test_bad_keys_are_refused(store, bad):
 def test_unsupported_uri_scheme_is_refused():
     with pytest.raises(ValueError, match="unsupported scheme 's3'"):
         open_store("s3://bucket/root")
+
+
+def test_a_mark_is_made_once_and_is_never_an_artifact(store):
+    assert store.mark("tracked/job-1") is True
+    assert store.mark("tracked/job-1") is False  # a retry finds it
+    assert store.mark("tracked/job-2") is True
+    assert not store.exists("tracked/job-1")
+    with pytest.raises(ValueError):
+        store.mark("../outside")

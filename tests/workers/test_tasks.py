@@ -18,6 +18,7 @@ from hjepa_core.configs.model import ModelConfig
 from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.configs.train import TrainConfig, TrainSpec
 from hjepa_core.data import open_dataset
+from hjepa_core.logging import NullLogger
 from hjepa_core.training import train
 from workers.artifacts import open_store
 from workers.ray_runtime import init_ray, shutdown_ray
@@ -31,6 +32,7 @@ from workers.tasks import (
     run_finalize_collect,
     run_train,
     shard_count,
+    stage_logger,
     train_stage,
 )
 from workers.tracking import client_for, start_tracked_run
@@ -209,3 +211,16 @@ def test_training_killed_by_sigkill_is_retried_by_ray_and_resumes(collected, sto
     assert killed["details"]["resumed_from"] is not None and straight["details"]["resumed_from"] is None
     assert killed["step"] == straight["step"] == 300
     assert killed["metrics"] == straight["metrics"]
+
+
+def test_only_a_repeated_execution_reads_its_runs_back_before_logging(store_uri, tracking):
+    store = open_store(store_uri)
+    first = stage_logger(tracking, store, "job-r")
+    again = stage_logger(tracking, store, "job-r")  # a Ray or queue retry of the same job
+    try:
+        assert (first.resume, again.resume) == (False, True)
+    finally:
+        first.close(timeout=5)
+        again.close(timeout=5)
+    assert isinstance(stage_logger(None, store, "job-untracked"), NullLogger)
+    assert store.mark("tracked/job-untracked")  # an untracked execution leaves no mark
