@@ -27,7 +27,7 @@ import shutil
 import uuid
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -157,6 +157,10 @@ class ArtifactStore(ABC):
         False if it was there already (an earlier attempt of the same work left it)."""
 
     @abstractmethod
+    def unmark(self, key: str) -> None:
+        """Remove the mark `key` if it is there (the work it marked is published)."""
+
+    @abstractmethod
     def publish(self, key: str, source: Path, meta: dict[str, Any] | None = None) -> Completion:
         """Checksum `source`, write its marker and move it into place atomically. If the key is
         already complete (a retry, or a concurrent duplicate won), `source` is discarded and the
@@ -232,13 +236,20 @@ class LocalArtifactStore(ArtifactStore):
         return directory
 
     def mark(self, key: str) -> bool:
-        directory = self.root / STAGING_DIR / Path(*_validate_key(key))
+        directory = self._mark_path(key)
         directory.parent.mkdir(parents=True, exist_ok=True)
         try:
             directory.mkdir()  # atomic: of two concurrent deliveries, one makes it
         except FileExistsError:
             return False
         return True
+
+    def unmark(self, key: str) -> None:
+        with suppress(FileNotFoundError):
+            self._mark_path(key).rmdir()
+
+    def _mark_path(self, key: str) -> Path:
+        return self.root / STAGING_DIR / Path(*_validate_key(key))
 
     def _scratch_dir(self, key: str) -> Path:
         name = "-".join(_validate_key(key)) + "-" + uuid.uuid4().hex[:12]

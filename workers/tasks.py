@@ -38,7 +38,8 @@ from workers.artifacts import ArtifactStore, artifact_key, open_store  # noqa: E
 from workers.tracking import MlflowMetricLogger, TrackingTarget  # noqa: E402
 
 DATASET, CHECKPOINT, EVALUATION = "dataset", "checkpoint", "evaluation"  # artifact kinds
-TRACKED = "tracked"  # marks (`ArtifactStore.mark`) of jobs whose stage has started logging to MLflow
+TRACKED = "tracked"  # marks (`ArtifactStore.mark`) of jobs whose stage has started logging to MLflow,
+# removed once the stage's output is published (an execution after that returns it and logs nothing)
 RESULT_FILE = "result.json"  # the task's result, stored inside its artifact: a retry returns it as is
 FINAL_CHECKPOINT = "final.pt"  # hjepa_core.training's name for the finished run's checkpoint
 PERIODIC_CHECKPOINTS = "ckpt-*.pt"
@@ -92,6 +93,7 @@ def finalize_collect_stage(
         logger = stage_logger(tracking, store, key)
         _link(logger, store, akey)
         _close(logger)
+        store.unmark(artifact_key(TRACKED, key))
     return _result(store, akey)
 
 
@@ -140,6 +142,7 @@ def train_stage(
         }
         _write_result(work, result)
         store.publish(akey, work, meta={"stage": "train"})
+        store.unmark(artifact_key(TRACKED, key))  # published: no later execution logs again
     return _result(store, akey)
 
 
@@ -173,6 +176,7 @@ def evaluate_stage(
             details = {k: v for k, v in report.items() if k not in metrics} | {"mlflow": mlflow}
             # MLflow gets the summary at step `episodes` (after the per-episode points); SQL too.
             _write_result(out, {"metrics": metrics, "step": spec.evaluation.episodes, "details": details})
+        store.unmark(artifact_key(TRACKED, key))
     return _result(store, akey)
 
 

@@ -150,5 +150,8 @@ def test_a_mark_is_made_once_and_is_never_an_artifact(store):
     assert store.mark("tracked/job-1") is False  # a retry finds it
     assert store.mark("tracked/job-2") is True
     assert not store.exists("tracked/job-1")
+    store.unmark("tracked/job-1")
+    store.unmark("tracked/job-1")  # already gone: nothing to do
+    assert store.mark("tracked/job-1") is True
     with pytest.raises(ValueError):
         store.mark("../outside")

@@ -144,6 +144,9 @@ def test_train_then_evaluate_through_ray_with_mlflow(collected, store_uri, track
     assert len(media) == 1
     assert [f.path for f in client.list_artifacts(run_id, "media")] == [f"media/{media[0].name}"]
     assert client.get_run(run_id).data.metrics["success_rate"] == evaluated["metrics"]["success_rate"]
+    for job in ("c1", "t1", "e1"):  # published work keeps no resume mark behind
+        assert store.mark(f"tracked/{job}")
+        store.unmark(f"tracked/{job}")
 
 
 def test_retried_training_resumes_from_its_latest_checkpoint(collected, store_uri, tmp_path):
