@@ -231,12 +231,12 @@ class LocalArtifactStore(ArtifactStore):
         return directory
 
     def staging(self, key: str) -> Path:
-        directory = self.root / STAGING_DIR / Path(*_validate_key(key))
+        directory = self._staging_path(key)
         directory.mkdir(parents=True, exist_ok=True)
         return directory
 
     def mark(self, key: str) -> bool:
-        directory = self._mark_path(key)
+        directory = self._staging_path(key)
         directory.parent.mkdir(parents=True, exist_ok=True)
         try:
             directory.mkdir()  # atomic: of two concurrent deliveries, one makes it
@@ -246,9 +246,9 @@ class LocalArtifactStore(ArtifactStore):
 
     def unmark(self, key: str) -> None:
         with suppress(FileNotFoundError):
-            self._mark_path(key).rmdir()
+            self._staging_path(key).rmdir()
 
-    def _mark_path(self, key: str) -> Path:
+    def _staging_path(self, key: str) -> Path:
         return self.root / STAGING_DIR / Path(*_validate_key(key))
 
     def _scratch_dir(self, key: str) -> Path:

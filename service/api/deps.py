@@ -35,7 +35,7 @@ def get_settings(request: Request) -> Settings:
 
 def wake_services(request: Request) -> None:
     """Tell the services beside the API (the scheduler) that new jobs were queued."""
-    for service in getattr(request.app.state, "services", ()):
+    for service in request.app.state.services:
         service.wake()
 
 
