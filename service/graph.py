@@ -24,11 +24,29 @@ from service.models import Job, Run, RunJob, job_dependencies, utcnow
 from service.states import JOB_FINAL, JOB_LIVE, JobStatus, RunStatus, run_status
 
 CHUNK = 500  # ids per IN (...) list, well under SQLite's bound-parameter limit
-_runs = Run.__table__
-# Built once: starting runs is on the claim path (service.claim_sql says why that matters)
-START_RUNS = (sa.update(_runs).where(_runs.c.id.in_(sa.bindparam("run_ids", expanding=True)),
-                                     _runs.c.status == RunStatus.queued, _runs.c.cancelled.is_(False))
+_runs, _jobs, _run_jobs, _deps = Run.__table__, Job.__table__, RunJob.__table__, job_dependencies
+_run_ids = sa.bindparam("run_ids", expanding=True)
+# Built once: claiming and completing jobs run these (service.queue_sql says why that matters)
+START_RUNS = (sa.update(_runs).where(_runs.c.id.in_(_run_ids), _runs.c.status == RunStatus.queued,
+                                     _runs.c.cancelled.is_(False))
               .values(status=RunStatus.running, updated_at=sa.bindparam("now")))
+SET_RUN_STATUS = (sa.update(_runs).where(_runs.c.id.in_(_run_ids))
+                  .values(status=sa.bindparam("new_status"), updated_at=sa.bindparam("now")))
+LOCK_RUNS = sa.select(_runs.c.id).where(_runs.c.id.in_(_run_ids)).order_by(_runs.c.id).with_for_update()
+# (run id, cancelled, run status, job status) for every job of every run that needs one of `job_ids`
+STATUS_ROWS_OF_JOBS = (
+    sa.select(_runs.c.id, _runs.c.cancelled, _runs.c.status, _jobs.c.status)
+    .join(_run_jobs, _run_jobs.c.run_id == _runs.c.id).join(_jobs, _jobs.c.id == _run_jobs.c.job_id)
+    .where(_runs.c.id.in_(sa.select(_run_jobs.c.run_id).where(_run_jobs.c.job_id.in_(sa.bindparam("job_ids", expanding=True))))))
+_dep, _upstream = _deps.alias("dep"), _jobs.alias("upstream")
+# The direct dependants of `job_id` that waited only for it: blocked -> queued
+RELEASE_DEPENDANTS = (
+    sa.update(_jobs)
+    .where(_jobs.c.id.in_(sa.select(_deps.c.job_id).where(_deps.c.depends_on_id == sa.bindparam("job_id"))),
+           _jobs.c.status == JobStatus.blocked,
+           ~sa.exists(sa.select(_dep.c.job_id).join(_upstream, _upstream.c.id == _dep.c.depends_on_id)
+                      .where(_dep.c.job_id == _jobs.c.id, _upstream.c.status != JobStatus.succeeded)))
+    .values(status=JobStatus.queued, updated_at=sa.bindparam("now")))
 
 
 def chunks(ids: Iterable[int], size: int = CHUNK) -> Iterable[list[int]]:
@@ -64,10 +82,9 @@ def promote_ready(session: Session, job_ids: Collection[int]) -> None:
                         .execution_options(synchronize_session=False))
 
 
-def release_dependants(session: Session, job_id: int) -> None:
+def release_dependants(session: Session, job_id: int, now: datetime) -> None:
     """After `job_id` succeeded: queue the dependants that now have everything they need."""
-    direct = session.scalars(sa.select(job_dependencies.c.job_id).where(job_dependencies.c.depends_on_id == job_id))
-    promote_ready(session, list(direct))
+    session.connection().execute(RELEASE_DEPENDANTS, {"job_id": job_id, "now": now})
 
 
 def _set_status(session: Session, job_ids: Collection[int], status: JobStatus, only: Collection[JobStatus],
@@ -137,14 +154,14 @@ def _apply_run_statuses(session: Session, rows, now: datetime) -> dict[int, RunS
         current[run_id] = (cancelled, status)
     changed = {run_id: new for run_id, (cancelled, status) in current.items()
                if (new := run_status(jobs[run_id], cancelled)) != status}
+    connection = session.connection()
     if len(changed) > 1:  # lock in id order, so concurrent refreshes never deadlock
-        session.execute(sa.select(Run.id).where(Run.id.in_(sorted(changed))).order_by(Run.id).with_for_update())
+        connection.execute(LOCK_RUNS, {"run_ids": sorted(changed)})
     by_status: dict[RunStatus, list[int]] = defaultdict(list)
     for run_id, status in changed.items():
         by_status[status].append(run_id)
     for status, ids in by_status.items():
-        session.execute(sa.update(Run).where(Run.id.in_(ids)).values(status=status, updated_at=now)
-                        .execution_options(synchronize_session=False))
+        connection.execute(SET_RUN_STATUS, {"run_ids": ids, "new_status": status, "now": now})
     return changed
 
 
@@ -169,6 +186,6 @@ def refresh_runs_of_jobs(session: Session, job_ids: Collection[int], now: dateti
     now = now or utcnow()
     changed: dict[int, RunStatus] = {}
     for part in chunks(job_ids):
-        needing = sa.select(RunJob.run_id).where(RunJob.job_id.in_(part))
-        changed |= _apply_run_statuses(session, _status_rows(session, Run.id.in_(needing)), now)
+        rows = session.connection().execute(STATUS_ROWS_OF_JOBS, {"job_ids": part}).all()
+        changed |= _apply_run_statuses(session, rows, now)
     return changed

@@ -25,15 +25,14 @@ from datetime import datetime, timedelta
 from typing import Any
 
 import sqlalchemy as sa
-from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
-from service import claim_sql as sql
 from service import graph
-from service.claim_sql import RESOURCE_FIELDS
+from service import queue_sql as sql
 from service.db import Database
-from service.models import Artifact, Job, Metric, Run, RunJob, utcnow
+from service.models import Job, Run, utcnow
+from service.queue_sql import RESOURCE_FIELDS
 from service.settings import Settings
 from service.states import JOB_ACTIVE, JobStatus, Stage
 
@@ -190,7 +189,7 @@ class JobQueue:
     @staticmethod
     def _tickets(connection: sa.Connection, jobs: Sequence[Any]) -> list[ClaimedJob]:
         """What workers need besides the payload: upstream results and artifacts, the runs served.
-        `jobs` are rows of `claim_sql.TICKET_COLUMNS`."""
+        `jobs` are rows of `queue_sql.TICKET_COLUMNS`."""
         ids = [job.id for job in jobs]
         if not ids:
             return []
@@ -239,26 +238,22 @@ class JobQueue:
         run that needs the job), then release the dependants. False if the job was not active
         (cancelled, or re-leased to another worker after its lease expired)."""
         def work(session: Session) -> bool:
-            job = self._owned(session, job_id, worker_id)
-            if job is None:
-                return False
+            connection = session.connection()
             now = self.clock()
-            job.status = JobStatus.succeeded
-            job.result = dict(result)
-            job.error = None
-            job.finished_at = job.updated_at = now
-            job.lease_expires_at = None
-            if log_tail is not None:
-                job.log_tail = log_tail[-LOG_TAIL_CHARS:]
-            session.add_all(Artifact(job_id=job.id, name=a.name, kind=a.kind, uri=a.uri, checksum=a.checksum,
-                                     size_bytes=a.size_bytes, created_at=now) for a in artifacts)
-            session.flush()
+            params = {"job_id": job_id, "holder": worker_id, "new_result": dict(result), "now": now,
+                      "new_log_tail": None if log_tail is None else log_tail[-LOG_TAIL_CHARS:]}
+            if connection.execute(sql.complete(worker_id is not None, log_tail is not None), params).first() is None:
+                return False
+            if artifacts:
+                connection.execute(sql.INSERT_ARTIFACTS, [
+                    {"job_id": job_id, "name": a.name, "kind": a.kind, "uri": a.uri, "checksum": a.checksum,
+                     "size_bytes": a.size_bytes, "created_at": now} for a in artifacts])
             metrics = result.get("metrics") or {}
             if metrics:
-                run_ids = session.scalars(sa.select(RunJob.run_id).where(RunJob.job_id == job.id)).all()
+                run_ids = connection.execute(sql.RUNS_OF_JOB, {"job_id": job_id}).scalars().all()
                 record_metrics(session, run_ids, metrics, step=int(result.get("step", 0)))
-            graph.release_dependants(session, job.id)
-            graph.refresh_runs_of_jobs(session, [job.id], now)  # a dependant's runs are among the job's
+            graph.release_dependants(session, job_id, now)
+            graph.refresh_runs_of_jobs(session, [job_id], now)  # a dependant's runs are among the job's
             return True
         return self._run(work)
 
@@ -329,7 +324,4 @@ def record_metrics(session: Session, run_ids: Sequence[int], metrics: Mapping[st
         rows += [{"run_id": r, "key": key, "step": step, "value": float(value), "created_at": now} for r in run_ids]
     if not rows:
         return
-    dialect = postgresql if session.get_bind().dialect.name == "postgresql" else sqlite
-    insert = dialect.insert(Metric.__table__)
-    session.execute(insert.on_conflict_do_update(index_elements=["run_id", "key", "step"],
-                                                 set_={"value": insert.excluded.value}), rows)
+    session.connection().execute(sql.upsert_metrics(session.get_bind().dialect.name), rows)

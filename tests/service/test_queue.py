@@ -9,7 +9,7 @@ import pytest
 import sqlalchemy as sa
 
 from service.models import Job, Metric, Run
-from service.queue import ArtifactRecord, JobQueue, backoff_seconds, fair_share_order
+from service.queue import LOG_TAIL_CHARS, ArtifactRecord, JobQueue, backoff_seconds, fair_share_order
 from service.settings import Settings
 from service.states import JobStatus, RunStatus
 from tests.service.helpers import Clock, chain, make_user, plan, submit
@@ -46,6 +46,28 @@ def test_dependencies_release_in_order_and_runs_follow(db):
     assert set(statuses(db, Run).values()) == {RunStatus.succeeded}
     with db.read() as session:
         assert session.scalar(sa.select(sa.func.count()).select_from(Metric)) == 2  # one per run
+
+
+def test_completion_records_result_log_tail_and_lease_end(db):
+    alice, _ = make_user(db, "alice")
+    submit(db, alice, plan([chain("d")]))
+    queue = JobQueue(db, SETTINGS)
+    [first] = queue.claim("w")
+    assert queue.heartbeat(first.id, "w", log_tail="shards 2/2")
+    assert queue.complete(first.id, {"manifest": "m"})  # no log tail given: the heartbeat's stays
+    [second] = queue.claim("w")
+    long_tail = "x" * LOG_TAIL_CHARS + "succeeded"
+    assert queue.complete(second.id, {"metrics": {"loss": 0.25}, "step": 7}, worker_id="w", log_tail=long_tail)
+    assert not queue.complete(second.id, {"manifest": "again"}, worker_id="w")  # already final
+    with db.read() as session:
+        done = {job.id: job for job in session.scalars(sa.select(Job).where(Job.id.in_([first.id, second.id])))}
+        metrics = session.execute(sa.select(Metric.key, Metric.step, Metric.value)).all()
+    assert done[first.id].log_tail == "shards 2/2" and done[first.id].result == {"manifest": "m"}
+    assert done[second.id].log_tail == long_tail[-LOG_TAIL_CHARS:]
+    assert done[second.id].result == {"metrics": {"loss": 0.25}, "step": 7}
+    for job in done.values():
+        assert job.status == JobStatus.succeeded and job.lease_expires_at is None and job.finished_at is not None
+    assert metrics == [("loss", 7, 0.25)]
 
 
 @pytest.mark.parametrize("claimers", [6])

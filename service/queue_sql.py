@@ -1,12 +1,15 @@
-"""The queue's hot-path SQL (claiming a job and building its ticket), built once, run with parameters.
+"""The queue's hot-path SQL (claiming a job, building its ticket, completing it), built once, run
+with parameters.
 
 Building a SQLAlchemy statement costs more CPU than PostgreSQL needs to run it (about 1 ms of
 Python against 0.2-0.7 ms of database time per statement, measured here), and a claim runs five of
-them, so these are module constants (the candidate query cached per dialect and resource shape)
-executed as Core statements on the session's connection: no ORM objects on this path.
+them, a completion three to six, so these are module constants (the candidate query cached per
+dialect and resource shape) executed as Core statements on the session's connection: no ORM
+objects on these paths.
 
 Parameters: `now`, `n`, `worker_id` (`worker` for ADOPT), `lease_expires_at`, `ids` (an expanding list),
-and one per resource limit, named after the resource.
+one per resource limit, named after the resource; for completion `job_id`, `holder` (the
+worker id), `new_result` and `new_log_tail` (bind names may not repeat a column's name in an UPDATE).
 """
 
 from __future__ import annotations
@@ -15,7 +18,9 @@ import functools
 
 import sqlalchemy as sa
 
-from service.models import Artifact, Job, RunJob, User, job_dependencies
+from sqlalchemy.dialects import postgresql, sqlite
+
+from service.models import Artifact, Job, Metric, RunJob, User, job_dependencies
 from service.states import JOB_ACTIVE, JobStatus
 
 RESOURCE_FIELDS = ("num_cpus", "num_gpus", "memory_mb")
@@ -91,3 +96,31 @@ UPSTREAM = (sa.select(_deps.c.job_id.label("for_job"), _upstream.c.id, _upstream
             .join(_upstream, _upstream.c.id == _deps.c.depends_on_id)
             .outerjoin(_artifacts, _artifacts.c.job_id == _upstream.c.id)
             .where(_deps.c.job_id.in_(ids)).order_by(_deps.c.job_id, _upstream.c.id, _artifacts.c.id))
+
+
+# -- completion -----------------------------------------------------------------------------------
+
+@functools.cache
+def complete(by_worker: bool, with_log_tail: bool) -> sa.Update:
+    """Mark the active job `job_id` succeeded with its `result` (only if `holder` holds it, when
+    `by_worker`); returns its id, or no row if it was not active (cancelled, re-leased). The row
+    lock this takes on PostgreSQL comes first, before any run row (graph's lock order)."""
+    where = [jobs.c.id == sa.bindparam("job_id"), jobs.c.status.in_(JOB_ACTIVE)]
+    if by_worker:
+        where.append(jobs.c.worker_id == sa.bindparam("holder"))
+    values = {"status": JobStatus.succeeded, "result": sa.bindparam("new_result", type_=jobs.c.result.type),
+              "error": None, "finished_at": sa.bindparam("now"), "updated_at": sa.bindparam("now"),
+              "lease_expires_at": None}
+    if with_log_tail:
+        values["log_tail"] = sa.bindparam("new_log_tail")
+    return sa.update(jobs).where(*where).values(**values).returning(jobs.c.id)
+
+
+INSERT_ARTIFACTS = sa.insert(_artifacts)
+RUNS_OF_JOB = sa.select(RunJob.__table__.c.run_id).where(RunJob.__table__.c.job_id == sa.bindparam("job_id"))
+
+@functools.cache
+def upsert_metrics(dialect: str) -> sa.Insert:
+    """Insert metric rows (run_id, key, step, value, created_at); a repeated (run, key, step) takes the new value."""
+    insert = (postgresql if dialect == "postgresql" else sqlite).insert(Metric.__table__)
+    return insert.on_conflict_do_update(index_elements=["run_id", "key", "step"], set_={"value": insert.excluded.value})
