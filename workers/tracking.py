@@ -42,6 +42,7 @@ os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 from mlflow import MlflowClient  # noqa: E402 - after the telemetry default above
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.exceptions import MlflowException
+from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 from pydantic import BaseModel
 
 from hjepa_core.configs.base import StrictModel
@@ -163,16 +164,17 @@ def ensure_run(
 
 
 def _find_or_create_run(client: MlflowClient, experiment_id: str, run_key: str, tags: Mapping[str, Any],
-                        run_name: str | None) -> tuple[str, bool]:
-    """(run id, whether it was created just now)."""
+                        run_name: str | None) -> tuple[str, str | None]:
+    """(run id, the artifact URI of a run created just now; None for a run found again)."""
     missing = [t for t in RUN_TAGS if t not in tags]
     if missing:
         raise ValueError(f"run tags missing {missing} (required: {list(RUN_TAGS)})")
     existing = find_run(client, experiment_id, run_key)
     if existing is not None:
-        return existing, False
+        return existing, None
     all_tags = {k: str(v) for k, v in tags.items()} | {RUN_KEY_TAG: run_key}
-    return client.create_run(experiment_id, tags=all_tags, run_name=run_name).info.run_id, True
+    info = client.create_run(experiment_id, tags=all_tags, run_name=run_name).info
+    return info.run_id, info.artifact_uri
 
 
 def flatten_params(spec: BaseModel | Mapping[str, Any], prefix: str = "") -> dict[str, str]:
@@ -234,18 +236,28 @@ def start_tracked_run(
     tags = {"code_version": code_version(), "sweep": str(sweep_id)} | dict(tags)
     try:
         experiment_id = _sweep_experiment(client, tracking_uri, sweep_id)
-        run_id, created = _find_or_create_run(client, experiment_id, run_key, tags, run_name)
+        run_id, new_artifact_uri = _find_or_create_run(client, experiment_id, run_key, tags, run_name)
     except Exception:
         _SWEEP_EXPERIMENTS.pop((tracking_uri, str(sweep_id)), None)  # deleted in the UI, say: look again
         raise
-    if created:  # nothing logged yet: no need to read the run back (the common case, and half the cost)
-        client.log_dict(run_id, resolved, CONFIG_ARTIFACT)  # first: MLflow reads the run, still without params
+    if new_artifact_uri is not None:  # nothing logged yet: no need to read the run back (the common case)
+        _log_new_config(tracking_uri, new_artifact_uri, resolved)
         _log_params(client, run_id, params)
         return run_id
     log_params_once(client, run_id, params)
     if CONFIG_ARTIFACT not in {f.path for f in client.list_artifacts(run_id)}:
         client.log_dict(run_id, resolved, CONFIG_ARTIFACT)
     return run_id
+
+
+def _log_new_config(tracking_uri: str, artifact_uri: str, resolved: Mapping[str, Any]) -> None:
+    """`config.json` of a run created just now, straight into its artifact repository: what
+    `MlflowClient.log_dict` writes, without the read of the run it makes to find that repository
+    (its URI came back from the creation; one MLflow round trip less per run)."""
+    with tempfile.TemporaryDirectory(prefix="hjepa-config-") as tmp:
+        path = Path(tmp) / CONFIG_ARTIFACT
+        path.write_text(json.dumps(resolved, indent=2, default=str))
+        get_artifact_repository(artifact_uri, tracking_uri=tracking_uri).log_artifact(str(path))
 
 
 _SWEEP_EXPERIMENTS: dict[tuple[str, str], str] = {}  # (tracking URI, sweep) -> experiment id, per process
