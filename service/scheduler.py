@@ -155,8 +155,16 @@ class RunTracking:
         self._run_locks: dict[int, threading.Lock] = {}
 
     def prepare(self, run_ids: Collection[int]) -> Future:
-        """A future of the `TrackingTarget` (as a dict) of the runs that have an MLflow run, or None."""
-        return self.pool.submit(self._prepare, list(run_ids))
+        """A future of the `TrackingTarget` (as a dict) of the runs that have an MLflow run, or None.
+        Runs this process already knows resolve at once: a chain's next stage must not queue behind
+        MLflow runs being created for other jobs in the (single-threaded, for SQLite) pool."""
+        with self._lock:
+            known = all(run_id in self.known for run_id in run_ids)
+        if not known:
+            return self.pool.submit(self._prepare, list(run_ids))
+        future: Future = Future()
+        future.set_result(self._prepare(list(run_ids)))
+        return future
 
     def _prepare(self, run_ids: list[int]) -> dict[str, Any] | None:
         mlflow_ids = [run_id for run_id in (self._ensure(r) for r in run_ids) if run_id]
