@@ -10,8 +10,9 @@ the MLflow store (one-time costs of a long-running service, a few seconds per wo
 `ratio` = service_s / plain_ray_s (target <= 1.2).
 
 The machine is shared and noisy, so the two paths alternate for `--rounds` rounds (new seeds
-each round, so the service never reuses an earlier round's work) and the JSON gives the medians
-(`ratio`: the median of the rounds' ratios) with every round's figures beside them.
+each round, so the service never reuses an earlier round's work; plain Ray first in even rounds,
+the service first in odd ones) and the JSON gives the medians (`ratio`: the median of the rounds'
+ratios) with every round's figures beside them.
 
 The sweep: `--learned` tiny learned chains (collect over 2 shards -> train -> evaluate, Reach,
 nano preset, 16x16 pixels; one chain per data seed) and `--baselines` evaluations of the manual
@@ -248,15 +249,23 @@ def run(args: argparse.Namespace) -> dict:
             cpus = int(ray.cluster_resources().get("CPU", 1))
             plain_ray(stage_plan(warm_up_sweeps(cpus)), (Path(tmp) / "warm-up").as_uri())
             for i, specs in enumerate(rounds):
-                cpu = resource.getrusage(resource.RUSAGE_SELF)
-                plain.append(plain_ray(stage_plan(specs), (Path(tmp) / f"plain-{i}").as_uri()))
-                plain_cpu.append(_cpu_since(cpu))
-                warm_up = warm_up_sweeps(cpus) if i == 0 else []
-                elapsed, round_statuses, cpu_s = through_service(specs, warm_up, data_dir)
-                service.append(elapsed)
-                service_cpu.append(cpu_s)
-                for status, count in round_statuses.items():
-                    statuses[status] = statuses.get(status, 0) + count
+                def run_plain() -> None:
+                    cpu = resource.getrusage(resource.RUSAGE_SELF)
+                    plain.append(plain_ray(stage_plan(specs), (Path(tmp) / f"plain-{i}").as_uri()))
+                    plain_cpu.append(_cpu_since(cpu))
+
+                def run_service() -> None:
+                    warm_up = warm_up_sweeps(cpus) if i == 0 else []
+                    elapsed, round_statuses, cpu_s = through_service(specs, warm_up, data_dir)
+                    service.append(elapsed)
+                    service_cpu.append(cpu_s)
+                    for status, count in round_statuses.items():
+                        statuses[status] = statuses.get(status, 0) + count
+
+                # plain first in even rounds, the service first in odd ones: neither path always
+                # runs right after the other (a drifting machine or leftovers would bias one)
+                for step in ((run_plain, run_service) if i % 2 == 0 else (run_service, run_plain)):
+                    step()
         finally:
             shutdown_ray()
     stages = stage_plan(rounds[0])
