@@ -255,3 +255,19 @@ def test_adopt_renews_a_workers_leases_and_returns_its_tickets(db):
     assert queue.requeue_expired() == [other.id]
     assert {i: s for i, s in statuses(db).items() if i in {j.id for j in mine}} == {j.id: JobStatus.running for j in mine}
     assert queue.adopt("nobody") == []
+
+
+def test_runs_live_counts_only_the_given_sweeps_until_their_runs_are_final(db):
+    from service.cli.demo import runs_live
+
+    alice, _ = make_user(db, "alice")
+    first = submit(db, alice, plan([chain("d", seed=s) for s in range(2)], name="first"))
+    other = submit(db, alice, plan([chain("e")], name="other"))
+    queue = JobQueue(db, SETTINGS)
+    assert runs_live(db, [first.sweep_id]) == 2 and runs_live(db, [first.sweep_id, other.sweep_id]) == 3
+    while jobs := queue.claim("w", n=10):
+        for job in jobs:
+            if not set(job.run_ids) & set(other.run_ids):  # the other sweep's jobs stay leased
+                queue.complete(job.id, {})
+    assert runs_live(db, [first.sweep_id]) == 0  # the shared collect, both trainings, both evaluations
+    assert runs_live(db, [other.sweep_id]) == 1 and runs_live(db, []) == 0
