@@ -12,7 +12,9 @@ the MLflow store (one-time costs of a long-running service, a few seconds per wo
 The machine is shared and noisy, so the two paths alternate for `--rounds` rounds (new seeds
 each round, so the service never reuses an earlier round's work; plain Ray first in even rounds,
 the service first in odd ones) and the JSON gives the medians (`ratio`: the median of the rounds'
-ratios) with every round's figures beside them.
+ratios) with every round's figures beside them. `driver_cpu_s` is this process's CPU during each
+path; `service_cpu_s_by_thread` splits the service's by thread (MLflow tracking, scheduler, API,
+the benchmark's own polling, Ray's driver threads): on two busy cores that CPU is taken from the jobs.
 
 The sweep: `--learned` tiny learned chains (collect over 2 shards -> train -> evaluate, Reach,
 nano preset, 16x16 pixels; one chain per data seed) and `--baselines` evaluations of the manual
@@ -23,10 +25,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import resource
 import statistics
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -159,10 +163,10 @@ def plain_ray(stages: list[Any], store_uri: str) -> float:
 
 
 def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, Any]],
-                    data_dir: Path) -> tuple[float, dict[str, int], float]:
+                    data_dir: Path) -> tuple[float, dict[str, int], float, dict[str, float]]:
     """Start the embedded service, run the warm-up sweeps through it, then submit `specs` over HTTP:
     seconds from the first POST until every run is final, the job statuses, and the CPU seconds
-    this process (API, scheduler, MLflow bookkeeping) spent meanwhile."""
+    this process (API, scheduler, MLflow bookkeeping) spent meanwhile, in all and by thread group."""
     import sqlalchemy as sa
 
     from service.api.main import create_app
@@ -180,17 +184,17 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
     try:
         client = Client(url, demo_token(db))
         submit_and_wait(client, db, warm_up_specs)
-        cpu = resource.getrusage(resource.RUSAGE_SELF)
+        cpu, threads = resource.getrusage(resource.RUSAGE_SELF), thread_cpu()
         start = time.perf_counter()
         sweep_ids = submit_and_wait(client, db, specs)
         elapsed = time.perf_counter() - start
-        driver_cpu = _cpu_since(cpu)
+        driver_cpu, by_thread = _cpu_since(cpu), thread_cpu_since(threads)
         with db.read() as session:
             jobs = sa.select(Job.status, sa.func.count()).where(Job.id.in_(_job_ids(sweep_ids))).group_by(Job.status)
             statuses = {str(k): v for k, v in session.execute(jobs).all()}
         if set(statuses) != {"succeeded"}:
             raise RuntimeError(f"benchmark jobs did not all succeed: {statuses}")
-        return elapsed, statuses, driver_cpu
+        return elapsed, statuses, driver_cpu, by_thread
     finally:
         stop()
         db.dispose()
@@ -217,6 +221,36 @@ def _job_ids(sweep_ids: list[int]) -> Any:
     return sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(sweep_ids))
 
 
+# Where the service process's CPU goes, by thread name (prefix match, first wins); "ray_driver" is
+# the rest: Ray's own C++ threads in the driver, which plain Ray has too.
+THREAD_GROUPS = (("mlflow_tracking", ("hjepa-tracking",)), ("scheduler", ("hjepa-scheduler", "hjepa-lease-keeper")),
+                 ("api", ("hjepa-demo-api", "AnyIO worker thread")), ("benchmark", ("MainThread",)))
+
+
+def thread_cpu() -> dict[int, tuple[str, float]]:
+    """CPU seconds of each live thread of this process: {native id: (group, seconds)} (Linux's
+    /proc; empty elsewhere)."""
+    names = {thread.native_id: thread.name for thread in threading.enumerate()}
+    ticks = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else []:
+        try:
+            fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended meanwhile
+            continue
+        name = names.get(int(tid), "")
+        group = next((g for g, prefixes in THREAD_GROUPS if name.startswith(prefixes)), "ray_driver")
+        out[int(tid)] = (group, (int(fields[11]) + int(fields[12])) / ticks)  # utime + stime
+    return out
+
+
+def thread_cpu_since(before: dict[int, tuple[str, float]]) -> dict[str, float]:
+    by_group: dict[str, float] = {}
+    for tid, (group, seconds) in thread_cpu().items():
+        by_group[group] = by_group.get(group, 0.0) + seconds - before.get(tid, (group, 0.0))[1]
+    return by_group
+
+
 def _cpu_since(before: resource.struct_rusage) -> float:
     now = resource.getrusage(resource.RUSAGE_SELF)
     return (now.ru_utime - before.ru_utime) + (now.ru_stime - before.ru_stime)
@@ -241,6 +275,7 @@ def run(args: argparse.Namespace) -> dict:
     service: list[float] = []
     plain_cpu: list[float] = []
     service_cpu: list[float] = []
+    service_threads: list[dict[str, float]] = []
     statuses: dict[str, int] = {}
     with tempfile.TemporaryDirectory(prefix="hjepa-bench-service-") as tmp:
         data_dir = args.data_dir or Path(tmp) / "service"
@@ -256,9 +291,10 @@ def run(args: argparse.Namespace) -> dict:
 
                 def run_service() -> None:
                     warm_up = warm_up_sweeps(cpus) if i == 0 else []
-                    elapsed, round_statuses, cpu_s = through_service(specs, warm_up, data_dir)
+                    elapsed, round_statuses, cpu_s, by_thread = through_service(specs, warm_up, data_dir)
                     service.append(elapsed)
                     service_cpu.append(cpu_s)
+                    service_threads.append(by_thread)
                     for status, count in round_statuses.items():
                         statuses[status] = statuses.get(status, 0) + count
 
@@ -289,6 +325,8 @@ def run(args: argparse.Namespace) -> dict:
         "overhead_per_job_s": round((service_s - plain_s) / len(stages), 3),
         "driver_cpu_s": {"plain_ray": round(statistics.median(plain_cpu), 2),
                          "service": round(statistics.median(service_cpu), 2)},
+        "service_cpu_s_by_thread": {group: round(statistics.median(r.get(group, 0.0) for r in service_threads), 2)
+                                    for group in sorted({g for r in service_threads for g in r})},
         "service_mlflow": "embedded SQLite store (every run tracked)",
         "plain_ray_mlflow": "none",
         "job_statuses": statuses,
