@@ -16,9 +16,10 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Collection, Iterable
 from datetime import datetime
+from typing import Any
 
 import sqlalchemy as sa
-from sqlalchemy.orm import Session, aliased
+from sqlalchemy.orm import Session
 
 from service.models import Job, Run, RunJob, job_dependencies, utcnow
 from service.states import JOB_FINAL, JOB_LIVE, JobStatus, RunStatus, run_status
@@ -26,27 +27,33 @@ from service.states import JOB_FINAL, JOB_LIVE, JobStatus, RunStatus, run_status
 CHUNK = 500  # ids per IN (...) list, well under SQLite's bound-parameter limit
 _runs, _jobs, _run_jobs, _deps = Run.__table__, Job.__table__, RunJob.__table__, job_dependencies
 _run_ids = sa.bindparam("run_ids", expanding=True)
-# Built once: claiming and completing jobs run these (service.queue_sql says why that matters)
+# Built once: claiming and completing jobs run these (service.queue_sql says why that matters). Through
+# `session.execute`, not its connection, except on the claim path: callers may hold unflushed ORM changes.
 START_RUNS = (sa.update(_runs).where(_runs.c.id.in_(_run_ids), _runs.c.status == RunStatus.queued,
                                      _runs.c.cancelled.is_(False))
               .values(status=RunStatus.running, updated_at=sa.bindparam("now")))
 SET_RUN_STATUS = (sa.update(_runs).where(_runs.c.id.in_(_run_ids))
                   .values(status=sa.bindparam("new_status"), updated_at=sa.bindparam("now")))
 LOCK_RUNS = sa.select(_runs.c.id).where(_runs.c.id.in_(_run_ids)).order_by(_runs.c.id).with_for_update()
-# (run id, cancelled, run status, job status) for every job of every run that needs one of `job_ids`
-STATUS_ROWS_OF_JOBS = (
-    sa.select(_runs.c.id, _runs.c.cancelled, _runs.c.status, _jobs.c.status)
-    .join(_run_jobs, _run_jobs.c.run_id == _runs.c.id).join(_jobs, _jobs.c.id == _run_jobs.c.job_id)
-    .where(_runs.c.id.in_(sa.select(_run_jobs.c.run_id).where(_run_jobs.c.job_id.in_(sa.bindparam("job_ids", expanding=True))))))
+# (run id, cancelled, run status, job status), one row per job of each run: add the runs' filter
+_STATUS_ROWS = (sa.select(_runs.c.id, _runs.c.cancelled, _runs.c.status, _jobs.c.status)
+                .join(_run_jobs, _run_jobs.c.run_id == _runs.c.id).join(_jobs, _jobs.c.id == _run_jobs.c.job_id))
+STATUS_ROWS_OF_JOBS = _STATUS_ROWS.where(_runs.c.id.in_(
+    sa.select(_run_jobs.c.run_id).where(_run_jobs.c.job_id.in_(sa.bindparam("job_ids", expanding=True)))))
 _dep, _upstream = _deps.alias("dep"), _jobs.alias("upstream")
-# The direct dependants of `job_id` that waited only for it: blocked -> queued
-RELEASE_DEPENDANTS = (
-    sa.update(_jobs)
-    .where(_jobs.c.id.in_(sa.select(_deps.c.job_id).where(_deps.c.depends_on_id == sa.bindparam("job_id"))),
-           _jobs.c.status == JobStatus.blocked,
-           ~sa.exists(sa.select(_dep.c.job_id).join(_upstream, _upstream.c.id == _dep.c.depends_on_id)
-                      .where(_dep.c.job_id == _jobs.c.id, _upstream.c.status != JobStatus.succeeded)))
-    .values(status=JobStatus.queued, updated_at=sa.bindparam("now")))
+_UNMET = sa.exists(sa.select(_dep.c.job_id).join(_upstream, _upstream.c.id == _dep.c.depends_on_id)
+                   .where(_dep.c.job_id == _jobs.c.id, _upstream.c.status != JobStatus.succeeded))
+
+
+def _promote(candidates: Any) -> sa.Update:
+    """blocked -> queued for the `candidates` (ids) whose dependencies have all succeeded."""
+    return (sa.update(_jobs).where(_jobs.c.id.in_(candidates), _jobs.c.status == JobStatus.blocked, ~_UNMET)
+            .values(status=JobStatus.queued, updated_at=sa.bindparam("now")))
+
+
+PROMOTE_READY = _promote(sa.bindparam("job_ids", expanding=True))
+# The direct dependants of `job_id` that waited only for it
+RELEASE_DEPENDANTS = _promote(sa.select(_deps.c.job_id).where(_deps.c.depends_on_id == sa.bindparam("job_id")))
 
 
 def chunks(ids: Iterable[int], size: int = CHUNK) -> Iterable[list[int]]:
@@ -71,20 +78,14 @@ def dependants(session: Session, job_ids: Collection[int]) -> set[int]:
 
 def promote_ready(session: Session, job_ids: Collection[int]) -> None:
     """blocked -> queued for those of `job_ids` whose dependencies have all succeeded."""
-    dep = job_dependencies.alias("dep")
-    upstream = aliased(Job)
-    unmet = (sa.select(dep.c.job_id).join(upstream, upstream.id == dep.c.depends_on_id)
-             .where(dep.c.job_id == Job.id, upstream.status != JobStatus.succeeded))
+    now = utcnow()
     for part in chunks(job_ids):
-        session.execute(sa.update(Job)
-                        .where(Job.id.in_(part), Job.status == JobStatus.blocked, ~sa.exists(unmet))
-                        .values(status=JobStatus.queued, updated_at=utcnow())
-                        .execution_options(synchronize_session=False))
+        session.execute(PROMOTE_READY, {"job_ids": part, "now": now})
 
 
 def release_dependants(session: Session, job_id: int, now: datetime) -> None:
     """After `job_id` succeeded: queue the dependants that now have everything they need."""
-    session.connection().execute(RELEASE_DEPENDANTS, {"job_id": job_id, "now": now})
+    session.execute(RELEASE_DEPENDANTS, {"job_id": job_id, "now": now})
 
 
 def _set_status(session: Session, job_ids: Collection[int], status: JobStatus, only: Collection[JobStatus],
@@ -154,22 +155,18 @@ def _apply_run_statuses(session: Session, rows, now: datetime) -> dict[int, RunS
         current[run_id] = (cancelled, status)
     changed = {run_id: new for run_id, (cancelled, status) in current.items()
                if (new := run_status(jobs[run_id], cancelled)) != status}
-    connection = session.connection()
     if len(changed) > 1:  # lock in id order, so concurrent refreshes never deadlock
-        connection.execute(LOCK_RUNS, {"run_ids": sorted(changed)})
+        session.execute(LOCK_RUNS, {"run_ids": sorted(changed)})
     by_status: dict[RunStatus, list[int]] = defaultdict(list)
     for run_id, status in changed.items():
         by_status[status].append(run_id)
     for status, ids in by_status.items():
-        connection.execute(SET_RUN_STATUS, {"run_ids": ids, "new_status": status, "now": now})
+        session.execute(SET_RUN_STATUS, {"run_ids": ids, "new_status": status, "now": now})
     return changed
 
 
 def _status_rows(session: Session, run_filter: sa.ColumnElement[bool]):
-    return session.execute(
-        sa.select(Run.id, Run.cancelled, Run.status, Job.status)
-        .join(RunJob, RunJob.run_id == Run.id).join(Job, Job.id == RunJob.job_id).where(run_filter)
-    ).all()
+    return session.execute(_STATUS_ROWS.where(run_filter)).all()
 
 
 def refresh_runs(session: Session, run_ids: Collection[int], now: datetime | None = None) -> dict[int, RunStatus]:
@@ -186,6 +183,6 @@ def refresh_runs_of_jobs(session: Session, job_ids: Collection[int], now: dateti
     now = now or utcnow()
     changed: dict[int, RunStatus] = {}
     for part in chunks(job_ids):
-        rows = session.connection().execute(STATUS_ROWS_OF_JOBS, {"job_ids": part}).all()
+        rows = session.execute(STATUS_ROWS_OF_JOBS, {"job_ids": part}).all()
         changed |= _apply_run_statuses(session, rows, now)
     return changed

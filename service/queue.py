@@ -250,7 +250,7 @@ class JobQueue:
                      "size_bytes": a.size_bytes, "created_at": now} for a in artifacts])
             metrics = result.get("metrics") or {}
             if metrics:
-                run_ids = connection.execute(sql.RUNS_OF_JOB, {"job_id": job_id}).scalars().all()
+                run_ids = [run_id for _, run_id in connection.execute(sql.RUNS_OF_JOBS, {"ids": [job_id]})]
                 record_metrics(session, run_ids, metrics, step=int(result.get("step", 0)))
             graph.release_dependants(session, job_id, now)
             graph.refresh_runs_of_jobs(session, [job_id], now)  # a dependant's runs are among the job's

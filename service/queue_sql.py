@@ -17,7 +17,6 @@ from __future__ import annotations
 import functools
 
 import sqlalchemy as sa
-
 from sqlalchemy.dialects import postgresql, sqlite
 
 from service.models import Artifact, Job, Metric, RunJob, User, job_dependencies
@@ -117,7 +116,6 @@ def complete(by_worker: bool, with_log_tail: bool) -> sa.Update:
 
 
 INSERT_ARTIFACTS = sa.insert(_artifacts)
-RUNS_OF_JOB = sa.select(RunJob.__table__.c.run_id).where(RunJob.__table__.c.job_id == sa.bindparam("job_id"))
 
 @functools.cache
 def upsert_metrics(dialect: str) -> sa.Insert:
