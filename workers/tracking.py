@@ -19,6 +19,7 @@ Tracking URIs: a local store (`sqlite:///path/mlflow.db`, artifacts beside it) o
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib.metadata
 import itertools
@@ -26,6 +27,7 @@ import json
 import logging
 import os
 import shutil
+import sqlite3
 import subprocess
 import tempfile
 import threading
@@ -54,6 +56,7 @@ RUN_KEY_TAG = "hjepa.run_key"
 RUN_TAGS = ("sweep", "owner", "spec_hash", "seed", "code_version")
 CONFIG_ARTIFACT = "config.json"
 SQLITE_PREFIX = "sqlite:///"
+SQLITE_TIMEOUT_S = 5.0  # how long switching a local store to WAL waits for its other users
 LOCAL_ARTIFACTS_DIR = "mlflow-artifacts"  # beside a local store's database
 MAX_METRICS_PER_BATCH = 1000  # MLflow's limit for one log_batch call
 MAX_PARAMS_PER_BATCH = 100  # MLflow's limit for params (and tags) in one log_batch call
@@ -92,7 +95,24 @@ def client_for(tracking_uri: str) -> MlflowClient:
     """One client per tracking URI in each process. For a SQL store MLflow builds an engine and
     checks its schema migrations in every new client (about 80 ms of CPU, measured here), which,
     paid once per run, was most of the scheduler's overhead; clients are safe to share by threads."""
+    if tracking_uri.startswith(SQLITE_PREFIX):
+        journal_in_wal(Path(tracking_uri.removeprefix(SQLITE_PREFIX)))
     return MlflowClient(tracking_uri=tracking_uri)
+
+
+def journal_in_wal(database: Path) -> None:
+    """Put a local store's SQLite file in write-ahead-log mode (before MLflow creates its tables
+    in it, when it is new). MLflow leaves SQLite's default rollback journal, which syncs the disk
+    two or three times per call: WAL took a quarter off the CPU of each MLflow call here (46 -> 35
+    ms per run created, logged and ended), and lets the scheduler and the workers read while
+    another process writes. The mode is stored in the file, so every later connection (the
+    workers, `mlflow ui`) uses it. An existing store that is busy keeps its mode (logged)."""
+    database.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with contextlib.closing(sqlite3.connect(database, timeout=SQLITE_TIMEOUT_S)) as connection:
+            connection.execute("PRAGMA journal_mode=WAL")
+    except sqlite3.OperationalError as error:
+        log.warning("MLflow store %s stays in its journal mode: %s", database, error)
 
 
 @functools.cache

@@ -1,6 +1,8 @@
 """MLflow tracking against the embedded local store and a real `mlflow server` process."""
 
 import json
+import sqlite3
+from contextlib import closing
 from pathlib import Path
 
 import pytest
@@ -19,6 +21,7 @@ from workers.tracking import (
     experiment_name,
     finish_run,
     flatten_params,
+    journal_in_wal,
     log_params_once,
     start_tracked_run,
 )
@@ -224,3 +227,34 @@ def test_local_store_client_sees_what_the_logger_wrote(local_store):
     with MlflowMetricLogger(uri, run_id) as logger:
         logger.log_metrics({"success": 0.5}, 0)
     assert MlflowClient(uri).get_run(run_id).data.metrics == {"success": 0.5}
+
+
+def journal_mode(database: Path) -> str:
+    with closing(sqlite3.connect(database)) as connection:
+        return connection.execute("PRAGMA journal_mode").fetchone()[0]
+
+
+def test_a_new_local_store_journals_in_wal_mode(tmp_path):
+    database = tmp_path / "new" / "mlflow.db"
+    run_id = new_run(f"sqlite:///{database}", "w1")
+    assert journal_mode(database) == "wal"
+    assert client_for(f"sqlite:///{database}").get_run(run_id).data.params["optim.lr"] == "0.0002"
+
+
+def test_an_existing_store_is_switched_to_wal_and_a_locked_one_left_as_it_is(tmp_path, monkeypatch, caplog):
+    old = tmp_path / "old.db"
+    with closing(sqlite3.connect(old)) as connection:
+        connection.execute("CREATE TABLE t (x)")
+    assert journal_mode(old) == "delete"
+    journal_in_wal(old)
+    assert journal_mode(old) == "wal"
+
+    locked = tmp_path / "locked.db"
+    with closing(sqlite3.connect(locked, isolation_level=None)) as holder:
+        holder.execute("CREATE TABLE t (x)")
+        holder.execute("BEGIN EXCLUSIVE")
+        monkeypatch.setattr("workers.tracking.SQLITE_TIMEOUT_S", 0.1)
+        journal_in_wal(locked)  # another process holds the store: no error, it keeps its journal
+        holder.execute("ROLLBACK")
+    assert "stays in its journal mode" in caplog.text
+    assert journal_mode(locked) == "delete"
