@@ -15,6 +15,9 @@ the service first in odd ones) and the JSON gives the medians (`ratio`: the medi
 ratios) with every round's figures beside them. `driver_cpu_s` is this process's CPU during each
 path; `service_cpu_s_by_thread` splits the service's by thread (MLflow tracking, scheduler, API,
 the benchmark's own polling, Ray's driver threads): on two busy cores that CPU is taken from the jobs.
+`worker_cpu_s` is the CPU of Ray's worker processes during each path: the same stages, so the
+difference is the workers' MLflow logging plus what the machine made the same work cost that round
+(on a shared VM, identical rounds differ by a few core-seconds).
 
 The sweep: `--learned` tiny learned chains (collect over 2 shards -> train -> evaluate, Reach,
 nano preset, 16x16 pixels; one chain per data seed) and `--baselines` evaluations of the manual
@@ -33,7 +36,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 
 # One learned chain: real stages, a few seconds of work in all on one core.
@@ -162,11 +165,17 @@ def plain_ray(stages: list[Any], store_uri: str) -> float:
     return time.perf_counter() - start
 
 
-def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, Any]],
-                    data_dir: Path) -> tuple[float, dict[str, int], float, dict[str, float]]:
-    """Start the embedded service, run the warm-up sweeps through it, then submit `specs` over HTTP:
-    seconds from the first POST until every run is final, the job statuses, and the CPU seconds
-    this process (API, scheduler, MLflow bookkeeping) spent meanwhile, in all and by thread group."""
+class ServiceRound(NamedTuple):
+    seconds: float  # from the first POST until every run is final
+    statuses: dict[str, int]  # of the round's jobs
+    driver_cpu_s: float  # this process (API, scheduler, MLflow bookkeeping) meanwhile
+    by_thread: dict[str, float]  # the same, by thread group
+    worker_cpu_s: float  # Ray's worker processes meanwhile
+
+
+def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, Any]], data_dir: Path) -> ServiceRound:
+    """Start the embedded service, run the warm-up sweeps through it, then submit `specs` over HTTP
+    and time them (see ServiceRound)."""
     import sqlalchemy as sa
 
     from service.api.main import create_app
@@ -184,17 +193,17 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
     try:
         client = Client(url, demo_token(db))
         submit_and_wait(client, db, warm_up_specs)
-        cpu, threads = resource.getrusage(resource.RUSAGE_SELF), thread_cpu()
+        cpu, threads, workers = resource.getrusage(resource.RUSAGE_SELF), thread_cpu(), process_cpu()
         start = time.perf_counter()
         sweep_ids = submit_and_wait(client, db, specs)
         elapsed = time.perf_counter() - start
-        driver_cpu, by_thread = _cpu_since(cpu), thread_cpu_since(threads)
+        driver_cpu, by_thread, worker_cpu = _cpu_since(cpu), thread_cpu_since(threads), process_cpu_since(workers)
         with db.read() as session:
             jobs = sa.select(Job.status, sa.func.count()).where(Job.id.in_(_job_ids(sweep_ids))).group_by(Job.status)
             statuses = {str(k): v for k, v in session.execute(jobs).all()}
         if set(statuses) != {"succeeded"}:
             raise RuntimeError(f"benchmark jobs did not all succeed: {statuses}")
-        return elapsed, statuses, driver_cpu, by_thread
+        return ServiceRound(elapsed, statuses, driver_cpu, by_thread, worker_cpu)
     finally:
         stop()
         db.dispose()
@@ -227,6 +236,9 @@ THREAD_GROUPS = (("mlflow_tracking", ("hjepa-tracking",)), ("scheduler", ("hjepa
                  ("api", ("hjepa-demo-api", "AnyIO worker thread")), ("benchmark", ("MainThread",)))
 
 
+RAY_WORKER_PREFIX = "ray::"
+
+
 def thread_cpu() -> dict[int, tuple[str, float]]:
     """CPU seconds of each live thread of this process: {native id: (group, seconds)} (Linux's
     /proc; empty elsewhere)."""
@@ -249,6 +261,27 @@ def thread_cpu_since(before: dict[int, tuple[str, float]]) -> dict[str, float]:
     for tid, (group, seconds) in thread_cpu().items():
         by_group[group] = by_group.get(group, 0.0) + seconds - before.get(tid, (group, 0.0))[1]
     return by_group
+
+
+def process_cpu(prefix: str = RAY_WORKER_PREFIX) -> dict[int, float]:
+    """CPU seconds of each process whose name starts with `prefix` (Ray names its worker
+    processes `ray::...`): {pid: seconds} (Linux's /proc; empty elsewhere)."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for pid in filter(str.isdigit, os.listdir("/proc") if os.path.isdir("/proc/self") else []):
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:  # ended meanwhile
+            continue
+        name, rest = stat[stat.index("(") + 1:].rsplit(")", 1)
+        if name.startswith(prefix):
+            fields = rest.split()
+            out[int(pid)] = (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+    return out
+
+
+def process_cpu_since(before: dict[int, float], prefix: str = RAY_WORKER_PREFIX) -> float:
+    return sum(seconds - before.get(pid, 0.0) for pid, seconds in process_cpu(prefix).items())
 
 
 def _cpu_since(before: resource.struct_rusage) -> float:
@@ -276,6 +309,8 @@ def run(args: argparse.Namespace) -> dict:
     plain_cpu: list[float] = []
     service_cpu: list[float] = []
     service_threads: list[dict[str, float]] = []
+    plain_workers: list[float] = []
+    service_workers: list[float] = []
     statuses: dict[str, int] = {}
     with tempfile.TemporaryDirectory(prefix="hjepa-bench-service-") as tmp:
         data_dir = args.data_dir or Path(tmp) / "service"
@@ -285,17 +320,19 @@ def run(args: argparse.Namespace) -> dict:
             plain_ray(stage_plan(warm_up_sweeps(cpus)), (Path(tmp) / "warm-up").as_uri())
             for i, specs in enumerate(rounds):
                 def run_plain() -> None:
-                    cpu = resource.getrusage(resource.RUSAGE_SELF)
+                    cpu, workers = resource.getrusage(resource.RUSAGE_SELF), process_cpu()
                     plain.append(plain_ray(stage_plan(specs), (Path(tmp) / f"plain-{i}").as_uri()))
                     plain_cpu.append(_cpu_since(cpu))
+                    plain_workers.append(process_cpu_since(workers))
 
                 def run_service() -> None:
                     warm_up = warm_up_sweeps(cpus) if i == 0 else []
-                    elapsed, round_statuses, cpu_s, by_thread = through_service(specs, warm_up, data_dir)
-                    service.append(elapsed)
-                    service_cpu.append(cpu_s)
-                    service_threads.append(by_thread)
-                    for status, count in round_statuses.items():
+                    measured = through_service(specs, warm_up, data_dir)
+                    service.append(measured.seconds)
+                    service_cpu.append(measured.driver_cpu_s)
+                    service_threads.append(measured.by_thread)
+                    service_workers.append(measured.worker_cpu_s)
+                    for status, count in measured.statuses.items():
                         statuses[status] = statuses.get(status, 0) + count
 
                 # plain first in even rounds, the service first in odd ones: neither path always
@@ -325,6 +362,10 @@ def run(args: argparse.Namespace) -> dict:
         "overhead_per_job_s": round((service_s - plain_s) / len(stages), 3),
         "driver_cpu_s": {"plain_ray": round(statistics.median(plain_cpu), 2),
                          "service": round(statistics.median(service_cpu), 2)},
+        "worker_cpu_s": {"plain_ray": round(statistics.median(plain_workers), 2),
+                         "service": round(statistics.median(service_workers), 2)},
+        "worker_cpu_s_rounds": {"plain_ray": [round(x, 2) for x in plain_workers],
+                                "service": [round(x, 2) for x in service_workers]},
         "service_cpu_s_by_thread": {group: round(statistics.median(r.get(group, 0.0) for r in service_threads), 2)
                                     for group in sorted({g for r in service_threads for g in r})},
         "service_mlflow": "embedded SQLite store (every run tracked)",
