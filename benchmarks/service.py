@@ -234,25 +234,32 @@ def _job_ids(sweep_ids: list[int]) -> Any:
 # the rest: Ray's own C++ threads in the driver, which plain Ray has too.
 THREAD_GROUPS = (("mlflow_tracking", ("hjepa-tracking",)), ("scheduler", ("hjepa-scheduler", "hjepa-lease-keeper")),
                  ("api", ("hjepa-demo-api", "AnyIO worker thread")), ("benchmark", ("MainThread",)))
+RAY_WORKER_PREFIX = "ray::"  # the names Ray gives its worker processes
 
 
-RAY_WORKER_PREFIX = "ray::"
+def _stat(path: str) -> tuple[str, float] | None:
+    """(name, CPU seconds: utime + stime) of a process or thread from its /proc stat file; None if
+    it ended meanwhile. The name sits in parentheses and may hold spaces or parentheses itself."""
+    try:
+        stat = Path(path).read_text()
+    except OSError:
+        return None
+    name, rest = stat[stat.index("(") + 1:].rsplit(")", 1)
+    fields = rest.split()
+    return name, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def thread_cpu() -> dict[int, tuple[str, float]]:
     """CPU seconds of each live thread of this process: {native id: (group, seconds)} (Linux's
     /proc; empty elsewhere)."""
-    names = {thread.native_id: thread.name for thread in threading.enumerate()}
-    ticks = os.sysconf("SC_CLK_TCK")
+    names = {thread.native_id: thread.name for thread in threading.enumerate()}  # Python's, not the kernel's
     out = {}
     for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else []:
-        try:
-            fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:  # the thread ended meanwhile
+        if (stat := _stat(f"/proc/self/task/{tid}/stat")) is None:
             continue
         name = names.get(int(tid), "")
         group = next((g for g, prefixes in THREAD_GROUPS if name.startswith(prefixes)), "ray_driver")
-        out[int(tid)] = (group, (int(fields[11]) + int(fields[12])) / ticks)  # utime + stime
+        out[int(tid)] = (group, stat[1])
     return out
 
 
@@ -266,17 +273,10 @@ def thread_cpu_since(before: dict[int, tuple[str, float]]) -> dict[str, float]:
 def process_cpu(prefix: str = RAY_WORKER_PREFIX) -> dict[int, float]:
     """CPU seconds of each process whose name starts with `prefix` (Ray names its worker
     processes `ray::...`): {pid: seconds} (Linux's /proc; empty elsewhere)."""
-    ticks = os.sysconf("SC_CLK_TCK")
     out = {}
     for pid in filter(str.isdigit, os.listdir("/proc") if os.path.isdir("/proc/self") else []):
-        try:
-            stat = Path(f"/proc/{pid}/stat").read_text()
-        except OSError:  # ended meanwhile
-            continue
-        name, rest = stat[stat.index("(") + 1:].rsplit(")", 1)
-        if name.startswith(prefix):
-            fields = rest.split()
-            out[int(pid)] = (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+        if (stat := _stat(f"/proc/{pid}/stat")) is not None and stat[0].startswith(prefix):
+            out[int(pid)] = stat[1]
     return out
 
 

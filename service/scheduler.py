@@ -70,11 +70,10 @@ from workers.tasks import (
     run_train,
     shard_count,
 )
-from workers.tracking import FAIL_FAST_HTTP, finish_run, start_tracked_run
+from workers.tracking import FAIL_FAST_HTTP, SQLITE_PREFIX, finish_run, start_tracked_run
 
 log = logging.getLogger("hjepa.scheduler")
 
-SQLITE_PREFIX = "sqlite:///"
 HEARTBEATS_PER_LEASE = 3  # renew a lease this many times per lease period
 MIN_HEARTBEAT_S = 0.5
 RESOURCE_EPSILON = 1e-6  # float slack when comparing free resources with a job's request

@@ -95,9 +95,15 @@ def client_for(tracking_uri: str) -> MlflowClient:
     """One client per tracking URI in each process. For a SQL store MLflow builds an engine and
     checks its schema migrations in every new client (about 80 ms of CPU, measured here), which,
     paid once per run, was most of the scheduler's overhead; clients are safe to share by threads."""
-    if tracking_uri.startswith(SQLITE_PREFIX):
-        journal_in_wal(Path(tracking_uri.removeprefix(SQLITE_PREFIX)))
+    database = local_store_path(tracking_uri)
+    if database is not None:
+        journal_in_wal(database)
     return MlflowClient(tracking_uri=tracking_uri)
+
+
+def local_store_path(tracking_uri: str) -> Path | None:
+    """The database file of a local (SQLite) store; None for a server."""
+    return Path(tracking_uri.removeprefix(SQLITE_PREFIX)) if tracking_uri.startswith(SQLITE_PREFIX) else None
 
 
 def journal_in_wal(database: Path) -> None:
@@ -140,9 +146,10 @@ def local_artifact_location(tracking_uri: str, sweep_id: str | int) -> str | Non
     """Where a local (SQLite) store keeps a sweep's run artifacts: beside its database. MLflow's
     own default, ./mlruns, would depend on the working directory of whichever process created
     the experiment. None for a server, which decides itself (its artifact proxy)."""
-    if not tracking_uri.startswith(SQLITE_PREFIX):
+    database = local_store_path(tracking_uri)
+    if database is None:
         return None
-    database = Path(tracking_uri.removeprefix(SQLITE_PREFIX)).resolve()
+    database = database.resolve()
     return (database.parent / LOCAL_ARTIFACTS_DIR / f"sweep-{sweep_id}").as_uri()
 
 
