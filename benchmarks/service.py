@@ -5,16 +5,22 @@ MLflow store, the scheduler beside a uvicorn API on a free port) already running
 the same stage functions (`workers.tasks`) with the same payloads as plain Ray tasks on the same
 local Ray, in dependency order, writing to a separate artifact folder and without MLflow (what a
 researcher would otherwise script by hand). Each path is timed warm, after a small warm-up sweep
-of its own: Ray's worker processes have imported the stage code and, through the service, opened
-the MLflow store (one-time costs of a long-running service, a few seconds per worker on first use).
+of its own: Ray's worker processes have imported the stage code and opened the MLflow store
+(one-time costs of a long-running service, a few seconds per worker on first use).
 `ratio` = service_s / plain_ray_s (target <= 1.2).
 
-The machine is shared and noisy, so the two paths alternate for `--rounds` rounds (new seeds
-each round, so the service never reuses an earlier round's work; plain Ray first in even rounds,
-the service first in odd ones) and the JSON gives the medians (`ratio`: the median of the rounds'
-ratios) with every round's figures beside them. `driver_cpu_s` is this process's CPU during each
-path; `service_cpu_s_by_thread` splits the service's by thread (MLflow tracking, scheduler, API,
-the benchmark's own polling, Ray's driver threads): on two busy cores that CPU is taken from the jobs.
+A third path separates the cost of the service's machinery (API, queue, scheduler) from the cost
+of tracking every run in MLflow: `plain_ray_tracked_s` is plain Ray again, with the MLflow
+tracking a careful script would do by hand (`ByHandTracking`: the same runs, params, tags,
+config.json, metrics and ends, through the same `workers.tracking` calls, into a SQLite store of
+its own). `ratio_vs_tracked` = service_s / plain_ray_tracked_s.
+
+The machine is shared and noisy, so the three paths take turns for `--rounds` rounds (new seeds
+each round, so the service never reuses an earlier round's work; the order rotates from round to
+round) and the JSON gives the medians (`ratio`: the median of the rounds' ratios) with every
+round's figures beside them. `driver_cpu_s` is this process's CPU during each path;
+`service_cpu_s_by_thread` splits the service's by thread (MLflow tracking, scheduler, API, the
+benchmark's own polling, Ray's driver threads): on two busy cores that CPU is taken from the jobs.
 `worker_cpu_s` is the CPU of Ray's worker processes during each path: the same stages, so the
 difference is the workers' MLflow logging plus what the machine made the same work cost that round
 (on a shared VM, identical rounds differ by a few core-seconds).
@@ -57,6 +63,7 @@ BASELINE_BASE: dict[str, Any] = {
 }
 ONE_CORE = {"num_cpus": 1, "memory_mb": 512}
 RESOURCES = {"collect": ONE_CORE, "train": ONE_CORE, "evaluate": ONE_CORE}
+PATHS = ("plain_ray", "plain_ray_tracked", "service")  # the three ways the benchmark runs each round's sweeps
 POLL_S = 0.1  # how often the benchmark looks whether the sweep is done (its delay counts in service_s)
 TIMEOUT_S = 1800.0
 
@@ -108,8 +115,61 @@ def stage_plan(specs: list[dict[str, Any]]) -> list[Any]:
     return list(seen.values())
 
 
-def plain_ray(stages: list[Any], store_uri: str) -> float:
-    """Run the stages as plain Ray tasks, each as soon as its upstream finished; returns seconds."""
+class ByHandTracking:
+    """The MLflow tracking a researcher's own Ray script would do for the same sweeps, through the
+    same `workers.tracking` calls as the service: each run created (experiment per sweep, every spec
+    field as a param, tags, config.json) just before the first stage that logs to it is submitted,
+    the stages given their `TrackingTarget`, and the run ended once its last stage finished. All of
+    it in the script's own loop, as a script would (the service does its share in a thread)."""
+
+    def __init__(self, specs: list[dict[str, Any]], tracking_uri: str, label: str):
+        from hjepa_core.configs.experiment import SweepSpec
+        from service.scheduler import run_name
+        from service.sweeps import plan_sweep
+
+        self.tracking_uri = tracking_uri
+        self._runs: dict[str, dict[str, Any]] = {}  # run key -> start_tracked_run's arguments
+        self._serves: dict[str, list[str]] = {}  # stage key -> the run keys it serves
+        self._stages_left: dict[str, set[str]] = {}  # run key -> its stages not finished yet
+        self._mlflow_ids: dict[str, str] = {}
+        for spec in specs:
+            sweep = SweepSpec.model_validate(spec)
+            for i, run in enumerate(plan_sweep(sweep).runs):
+                key = f"{label}/{sweep.name}/{i}"
+                self._runs[key] = {
+                    "sweep_id": f"{label}-{sweep.name}", "run_key": key, "spec": {**run.spec, "seed": run.seed},
+                    "tags": {"owner": "plain-ray", "spec_hash": run.spec_hash, "seed": run.seed},
+                    "run_name": run_name(sweep.name, i // len(sweep.seeds), run.params, run.seed)}
+                self._stages_left[key] = {stage.key for stage in run.stages}
+                for stage in run.stages:
+                    self._serves.setdefault(stage.key, []).append(key)
+
+    def target(self, stage_key: str) -> dict[str, Any]:
+        """The stage's TrackingTarget (as a dict), creating the MLflow runs it serves on first use."""
+        from workers.tracking import start_tracked_run
+
+        for key in self._serves[stage_key]:
+            if key not in self._mlflow_ids:
+                self._mlflow_ids[key] = start_tracked_run(self.tracking_uri, **self._runs[key])
+        return {"tracking_uri": self.tracking_uri, "run_ids": [self._mlflow_ids[k] for k in self._serves[stage_key]]}
+
+    def finished(self, stage_key: str) -> None:
+        """End the MLflow runs whose last stage this was."""
+        from workers.tracking import finish_run
+
+        for key in self._serves[stage_key]:
+            self._stages_left[key].discard(stage_key)
+            if not self._stages_left[key]:
+                finish_run(self.tracking_uri, self._mlflow_ids[key], succeeded=True)
+
+    @property
+    def mlflow_run_ids(self) -> dict[str, str]:
+        return dict(self._mlflow_ids)
+
+
+def plain_ray(stages: list[Any], store_uri: str, tracking: ByHandTracking | None = None) -> float:
+    """Run the stages as plain Ray tasks, each as soon as its upstream finished, tracked in MLflow
+    by `tracking` (None: not at all); returns seconds."""
     import ray
 
     from workers.tasks import (
@@ -127,23 +187,28 @@ def plain_ray(stages: list[Any], store_uri: str) -> float:
     shards_left: dict[str, int] = {}
     started: set[str] = set()
 
+    def target(key: str) -> dict[str, Any] | None:
+        return tracking.target(key) if tracking is not None else None
+
     def submit_ready() -> None:
         for stage in stages:
             if stage.key in started or not all(d in done for d in stage.depends_on):
                 continue
             started.add(stage.key)
             options = ray_options(stage.resources.model_dump())
-            if stage.stage == "collect":
+            if stage.stage == "collect":  # the shards log nothing: their runs are created for the finalize
                 shards_left[stage.key] = shard_count(stage.payload)
                 for shard in range(shards_left[stage.key]):
                     ref = run_collect_shard.options(**options).remote(stage.payload, stage.key, shard, store_uri)
                     pending[ref] = (stage.key, "shard")
             elif stage.stage == "train":
-                ref = run_train.options(**options).remote(stage.payload, stage.key, stage.depends_on[0], store_uri)
+                ref = run_train.options(**options).remote(stage.payload, stage.key, stage.depends_on[0], store_uri,
+                                                          target(stage.key))
                 pending[ref] = (stage.key, "final")
             else:
                 upstream = stage.depends_on[0] if stage.depends_on else None
-                ref = run_evaluate.options(**options).remote(stage.payload, stage.key, upstream, store_uri)
+                ref = run_evaluate.options(**options).remote(stage.payload, stage.key, upstream, store_uri,
+                                                             target(stage.key))
                 pending[ref] = (stage.key, "final")
 
     start = time.perf_counter()
@@ -157,11 +222,13 @@ def plain_ray(stages: list[Any], store_uri: str) -> float:
             shards_left[key] -= 1
             if shards_left[key] == 0:
                 ref = run_finalize_collect.options(**ray_options(stage.resources.model_dump())).remote(
-                    stage.payload, key, store_uri)
+                    stage.payload, key, store_uri, target(key))
                 pending[ref] = (key, "final")
             continue
         done.add(key)
         submit_ready()
+        if tracking is not None:
+            tracking.finished(key)
     return time.perf_counter() - start
 
 
@@ -304,40 +371,42 @@ def run(args: argparse.Namespace) -> dict:
         raise ValueError(f"--rounds must be at least 1, got {args.rounds}")
     rng = random.Random()
     rounds = [sweeps(args.learned, args.baselines, rng) for _ in range(args.rounds)]
-    plain: list[float] = []
-    service: list[float] = []
-    plain_cpu: list[float] = []
-    service_cpu: list[float] = []
+    seconds: dict[str, list[float]] = {path: [] for path in PATHS}
+    driver_cpu: dict[str, list[float]] = {path: [] for path in PATHS}
+    worker_cpu: dict[str, list[float]] = {path: [] for path in PATHS}
     service_threads: list[dict[str, float]] = []
-    plain_workers: list[float] = []
-    service_workers: list[float] = []
     statuses: dict[str, int] = {}
     with tempfile.TemporaryDirectory(prefix="hjepa-bench-service-") as tmp:
         data_dir = args.data_dir or Path(tmp) / "service"
+        by_hand_store = f"sqlite:///{Path(tmp) / 'plain-mlflow' / 'mlflow.db'}"
         init_ray(num_cpus=args.cpus, log_to_driver=False)
         try:
             cpus = int(ray.cluster_resources().get("CPU", 1))
-            plain_ray(stage_plan(warm_up_sweeps(cpus)), (Path(tmp) / "warm-up").as_uri())
+            warm_up = warm_up_sweeps(cpus)  # the workers also open the by-hand MLflow store
+            plain_ray(stage_plan(warm_up), (Path(tmp) / "warm-up").as_uri(),
+                      ByHandTracking(warm_up, by_hand_store, "warm-up"))
             for i, specs in enumerate(rounds):
-                def run_plain() -> None:
+                def run_plain(tracked: bool) -> None:
+                    path = "plain_ray_tracked" if tracked else "plain_ray"
+                    tracking = ByHandTracking(specs, by_hand_store, f"round-{i}") if tracked else None
                     cpu, workers = resource.getrusage(resource.RUSAGE_SELF), process_cpu()
-                    plain.append(plain_ray(stage_plan(specs), (Path(tmp) / f"plain-{i}").as_uri()))
-                    plain_cpu.append(_cpu_since(cpu))
-                    plain_workers.append(process_cpu_since(workers))
+                    seconds[path].append(plain_ray(stage_plan(specs), (Path(tmp) / f"{path}-{i}").as_uri(), tracking))
+                    driver_cpu[path].append(_cpu_since(cpu))
+                    worker_cpu[path].append(process_cpu_since(workers))
 
                 def run_service() -> None:
-                    warm_up = warm_up_sweeps(cpus) if i == 0 else []
-                    measured = through_service(specs, warm_up, data_dir)
-                    service.append(measured.seconds)
-                    service_cpu.append(measured.driver_cpu_s)
+                    measured = through_service(specs, warm_up_sweeps(cpus) if i == 0 else [], data_dir)
+                    seconds["service"].append(measured.seconds)
+                    driver_cpu["service"].append(measured.driver_cpu_s)
+                    worker_cpu["service"].append(measured.worker_cpu_s)
                     service_threads.append(measured.by_thread)
-                    service_workers.append(measured.worker_cpu_s)
                     for status, count in measured.statuses.items():
                         statuses[status] = statuses.get(status, 0) + count
 
-                # plain first in even rounds, the service first in odd ones: neither path always
-                # runs right after the other (a drifting machine or leftovers would bias one)
-                for step in ((run_plain, run_service) if i % 2 == 0 else (run_service, run_plain)):
+                # The order of the three paths rotates from round to round: none always runs right
+                # after another (a drifting machine or leftovers would bias it).
+                steps = [lambda: run_plain(tracked=False), lambda: run_plain(tracked=True), run_service]
+                for step in steps[i % 3:] + steps[:i % 3]:
                     step()
         finally:
             shutdown_ray()
@@ -345,8 +414,14 @@ def run(args: argparse.Namespace) -> dict:
     counts: dict[str, int] = {}
     for stage in stages:
         counts[stage.stage] = counts.get(stage.stage, 0) + 1
+    service, plain, tracked = seconds["service"], seconds["plain_ray"], seconds["plain_ray_tracked"]
     ratios = [s / p for s, p in zip(service, plain, strict=True)]
+    ratios_tracked = [s / p for s, p in zip(service, tracked, strict=True)]
     service_s, plain_s = statistics.median(service), statistics.median(plain)
+
+    def medians(values: dict[str, list[float]]) -> dict[str, float]:
+        return {path: round(statistics.median(values[path]), 2) for path in PATHS}
+
     return {
         "jobs": len(stages),
         "jobs_by_stage": counts,
@@ -357,18 +432,18 @@ def run(args: argparse.Namespace) -> dict:
         "plain_ray_s": round(plain_s, 2),
         "ratio": round(statistics.median(ratios), 3),
         "ratios": [round(r, 3) for r in ratios],
-        "service_s_rounds": [round(x, 2) for x in service],
-        "plain_ray_s_rounds": [round(x, 2) for x in plain],
+        "plain_ray_tracked_s": round(statistics.median(tracked), 2),
+        "ratio_vs_tracked": round(statistics.median(ratios_tracked), 3),
+        "ratios_vs_tracked": [round(r, 3) for r in ratios_tracked],
+        **{f"{path}_s_rounds": [round(x, 2) for x in seconds[path]] for path in PATHS},
         "overhead_per_job_s": round((service_s - plain_s) / len(stages), 3),
-        "driver_cpu_s": {"plain_ray": round(statistics.median(plain_cpu), 2),
-                         "service": round(statistics.median(service_cpu), 2)},
-        "worker_cpu_s": {"plain_ray": round(statistics.median(plain_workers), 2),
-                         "service": round(statistics.median(service_workers), 2)},
-        "worker_cpu_s_rounds": {"plain_ray": [round(x, 2) for x in plain_workers],
-                                "service": [round(x, 2) for x in service_workers]},
+        "driver_cpu_s": medians(driver_cpu),
+        "worker_cpu_s": medians(worker_cpu),
+        "worker_cpu_s_rounds": {path: [round(x, 2) for x in worker_cpu[path]] for path in PATHS},
         "service_cpu_s_by_thread": {group: round(statistics.median(r.get(group, 0.0) for r in service_threads), 2)
                                     for group in sorted({g for r in service_threads for g in r})},
         "service_mlflow": "embedded SQLite store (every run tracked)",
         "plain_ray_mlflow": "none",
+        "plain_ray_tracked_mlflow": "embedded SQLite store: the same runs, created, logged and ended by the script",
         "job_statuses": statuses,
     }
