@@ -15,9 +15,9 @@ tracking a careful script would do by hand (`ByHandTracking`: the same runs, par
 config.json, metrics and ends, through the same `workers.tracking` calls, into a SQLite store of
 its own). `ratio_vs_tracked` = service_s / plain_ray_tracked_s.
 
-The machine is shared and noisy, so the three paths take turns for `--rounds` rounds (new seeds
-each round, so the service never reuses an earlier round's work; the order rotates from round to
-round) and the JSON gives the medians (`ratio`: the median of the rounds' ratios) with every
+The machine is shared and noisy, so the three paths take turns for `--rounds` rounds (seeds of
+their own each round, so the service never reuses an earlier round's work, which it checks; the
+order rotates from round to round) and the JSON gives the medians (`ratio`: the median of the rounds' ratios) with every
 round's figures beside them. `driver_cpu_s` is this process's CPU during each path;
 `service_cpu_s_by_thread` splits the service's by thread (MLflow tracking, scheduler, API, the
 benchmark's own polling, Ray's driver threads): on two busy cores that CPU is taken from the jobs.
@@ -72,34 +72,46 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learned", type=int, default=10, help="learned chains (3 jobs each)")
     parser.add_argument("--baselines", type=int, default=25, help="MPC baseline evaluations (1 job each)")
     parser.add_argument("--cpus", type=int, default=None, help="local Ray CPUs (default: all)")
-    parser.add_argument("--rounds", type=int, default=5, help="plain Ray and the service, alternating")
+    parser.add_argument("--rounds", type=int, default=6, help="rounds of the three paths (a multiple of 3 runs "
+                                                               "each of their orders equally often)")
     parser.add_argument("--data-dir", type=Path, default=None, help="keep the service's data here (default: a "
                                                                     "temporary folder)")
 
 
-def sweeps(learned: int, baselines: int, rng: random.Random) -> list[dict[str, Any]]:
-    """The benchmark's SweepSpecs (as dicts), on seeds drawn by `rng`, so that no job matches one
-    from an earlier benchmark in the same data dir (which the service would reuse, not run)."""
-    from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_RUN_SEED
-
-    tag = f"{rng.getrandbits(32):08x}"
+def sweeps(learned: int, baselines: int, seeds: SeedBlocks) -> list[dict[str, Any]]:
+    """The benchmark's SweepSpecs (as dicts), on seeds of their own from `seeds`: no job matches a
+    job of another sweep of the benchmark, which the service would reuse rather than run."""
     out = []
     if learned:
+        data_seeds = seeds.take("data", learned)
         base = {**LEARNED_BASE, "resources": RESOURCES}
-        out.append({"name": f"bench-learned-{tag}", "base": base,
-                    "grid": {"data.data_seed": _consecutive(learned, MAX_DATA_SEED, rng)}, "seeds": [0]})
+        out.append({"name": f"bench-learned-d{data_seeds[0]}", "base": base,
+                    "grid": {"data.data_seed": data_seeds}, "seeds": [0]})
     if baselines:
+        run_seeds = seeds.take("run", baselines)
         base = {**BASELINE_BASE, "resources": RESOURCES}
-        out.append({"name": f"bench-mpc-{tag}", "base": base, "grid": {},
-                    "seeds": _consecutive(baselines, MAX_RUN_SEED, rng)})
+        out.append({"name": f"bench-mpc-s{run_seeds[0]}", "base": base, "grid": {}, "seeds": run_seeds})
     return out
 
 
-def _consecutive(n: int, limit: int, rng: random.Random) -> list[int]:
-    if n > limit + 1:
-        raise ValueError(f"at most {limit + 1} distinct seeds, asked for {n}")
-    start = rng.randrange(0, limit - n + 2)
-    return list(range(start, start + n))
+class SeedBlocks:
+    """Disjoint blocks of consecutive seeds, handed out upwards from a random start (in the lower
+    half of each seed space, so benchmarks that share a `--data-dir` rarely meet). Drawing each
+    sweep's block at random instead let blocks overlap now and then (only 2147 data seeds): the
+    service then reused the overlap's jobs, and its round timed less work than plain Ray's."""
+
+    def __init__(self, rng: random.Random):
+        from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_RUN_SEED
+
+        self.limits = {"data": MAX_DATA_SEED, "run": MAX_RUN_SEED}
+        self.next = {space: rng.randrange((limit + 1) // 2) for space, limit in self.limits.items()}
+
+    def take(self, space: str, n: int) -> list[int]:
+        start = self.next[space]
+        if start + n > self.limits[space] + 1:
+            raise ValueError(f"out of {space} seeds: {n} more from {start}, at most {self.limits[space]}")
+        self.next[space] = start + n
+        return list(range(start, start + n))
 
 
 def stage_plan(specs: list[dict[str, Any]]) -> list[Any]:
@@ -262,8 +274,11 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
         submit_and_wait(client, db, warm_up_specs)
         cpu, threads, workers = resource.getrusage(resource.RUSAGE_SELF), thread_cpu(), process_cpu()
         start = time.perf_counter()
-        sweep_ids = submit_and_wait(client, db, specs)
+        sweep_ids, reused = submit_and_wait(client, db, specs)
         elapsed = time.perf_counter() - start
+        if reused:
+            raise RuntimeError(f"the timed sweeps reused {reused} jobs already done in {data_dir}: the round "
+                               "would time less work than plain Ray's (use a fresh --data-dir)")
         driver_cpu, by_thread, worker_cpu = _cpu_since(cpu), thread_cpu_since(threads), process_cpu_since(workers)
         with db.read() as session:
             jobs = sa.select(Job.status, sa.func.count()).where(Job.id.in_(_job_ids(sweep_ids))).group_by(Job.status)
@@ -276,17 +291,19 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
         db.dispose()
 
 
-def submit_and_wait(client: Any, db: Any, specs: list[dict[str, Any]]) -> list[int]:
-    """POST the sweeps and wait until all their runs are final; returns the sweep ids."""
+def submit_and_wait(client: Any, db: Any, specs: list[dict[str, Any]]) -> tuple[list[int], int]:
+    """POST the sweeps and wait until all their runs are final; returns the sweep ids and how many
+    of their jobs the service reused from earlier sweeps instead of running them."""
     from service.cli.demo import runs_live
 
-    sweep_ids = [client.submit_sweep(json.dumps(spec), "json")["sweep_id"] for spec in specs]
+    created = [client.submit_sweep(json.dumps(spec), "json") for spec in specs]
+    sweep_ids = [c["sweep_id"] for c in created]
     deadline = time.monotonic() + TIMEOUT_S
     while runs_live(db, sweep_ids):
         if time.monotonic() > deadline:
             raise TimeoutError(f"the benchmark sweeps did not finish in {TIMEOUT_S:.0f} s")
         time.sleep(POLL_S)
-    return sweep_ids
+    return sweep_ids, sum(c["jobs_reused"] for c in created)
 
 
 def _job_ids(sweep_ids: list[int]) -> Any:
@@ -356,10 +373,10 @@ def _cpu_since(before: resource.struct_rusage) -> float:
     return (now.ru_utime - before.ru_utime) + (now.ru_stime - before.ru_stime)
 
 
-def warm_up_sweeps(cpus: int) -> list[dict[str, Any]]:
+def warm_up_sweeps(cpus: int, seeds: SeedBlocks) -> list[dict[str, Any]]:
     """A chain and a baseline per CPU: every Ray worker imports the stage code (and, through the
     service, opens its MLflow store) before the timed part."""
-    return sweeps(learned=cpus, baselines=cpus, rng=random.Random())
+    return sweeps(learned=cpus, baselines=cpus, seeds=seeds)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -369,8 +386,8 @@ def run(args: argparse.Namespace) -> dict:
 
     if args.rounds < 1:
         raise ValueError(f"--rounds must be at least 1, got {args.rounds}")
-    rng = random.Random()
-    rounds = [sweeps(args.learned, args.baselines, rng) for _ in range(args.rounds)]
+    seeds = SeedBlocks(random.Random())
+    rounds = [sweeps(args.learned, args.baselines, seeds) for _ in range(args.rounds)]
     seconds: dict[str, list[float]] = {path: [] for path in PATHS}
     driver_cpu: dict[str, list[float]] = {path: [] for path in PATHS}
     worker_cpu: dict[str, list[float]] = {path: [] for path in PATHS}
@@ -382,7 +399,7 @@ def run(args: argparse.Namespace) -> dict:
         init_ray(num_cpus=args.cpus, log_to_driver=False)
         try:
             cpus = int(ray.cluster_resources().get("CPU", 1))
-            warm_up = warm_up_sweeps(cpus)  # the workers also open the by-hand MLflow store
+            warm_up = warm_up_sweeps(cpus, seeds)  # the workers also open the by-hand MLflow store
             plain_ray(stage_plan(warm_up), (Path(tmp) / "warm-up").as_uri(),
                       ByHandTracking(warm_up, by_hand_store, "warm-up"))
             for i, specs in enumerate(rounds):
@@ -395,7 +412,7 @@ def run(args: argparse.Namespace) -> dict:
                     worker_cpu[path].append(process_cpu_since(workers))
 
                 def run_service() -> None:
-                    measured = through_service(specs, warm_up_sweeps(cpus) if i == 0 else [], data_dir)
+                    measured = through_service(specs, warm_up_sweeps(cpus, seeds) if i == 0 else [], data_dir)
                     seconds["service"].append(measured.seconds)
                     driver_cpu["service"].append(measured.driver_cpu_s)
                     worker_cpu["service"].append(measured.worker_cpu_s)

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import random
 
-from benchmarks.service import ByHandTracking, plain_ray, stage_plan, sweeps
+import pytest
+
+from benchmarks.service import ByHandTracking, SeedBlocks, plain_ray, stage_plan, sweeps, through_service
 from workers.tracking import RUN_KEY_TAG, client_for, experiment_name, flatten_params
 
 
 def test_plain_ray_tracked_by_hand_leaves_the_runs_the_service_would(local_ray, tmp_path):
-    specs = sweeps(learned=1, baselines=1, rng=random.Random(7))
+    specs = sweeps(learned=1, baselines=1, seeds=SeedBlocks(random.Random(7)))
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     tracking = ByHandTracking(specs, uri, "test")
 
@@ -38,6 +40,16 @@ def test_plain_ray_tracked_by_hand_leaves_the_runs_the_service_would(local_ray, 
     steps = [m.step for m in client.get_metric_history(learned.info.run_id, "loss")]
     train = specs[0]["base"]["train"]
     assert steps == list(range(0, train["steps"], train["log_every"]))
+
+
+def test_a_service_round_refuses_to_time_work_the_service_reuses(local_ray, tmp_path):
+    # The service runs a job once and reuses its result: a round repeating a sweep would time
+    # almost nothing against plain Ray running everything, so the benchmark must refuse it.
+    specs = sweeps(learned=0, baselines=2, seeds=SeedBlocks(random.Random(11)))
+    first = through_service(specs, [], tmp_path)
+    assert first.statuses == {"succeeded": 2}
+    with pytest.raises(RuntimeError, match="reused 2 jobs"):
+        through_service(specs, [], tmp_path)
 
 
 def runs_of(client, sweep_id: str) -> list:
