@@ -18,9 +18,10 @@ its own). `ratio_vs_tracked` = service_s / plain_ray_tracked_s.
 The machine is shared and noisy, so the three paths take turns for `--rounds` rounds (seeds of
 their own each round, so the service never reuses an earlier round's work, which it checks; the
 order rotates from round to round) and the JSON gives the medians (`ratio`: the median of the
-rounds' ratios) with every round's figures beside them. `driver_cpu_s` is this process's CPU during each path;
-`service_cpu_s_by_thread` splits the service's by thread (MLflow tracking, scheduler, API, the
-benchmark's own polling, Ray's driver threads): on two busy cores that CPU is taken from the jobs.
+rounds' ratios) with every round's figures beside them. `driver_cpu_s` is this process's CPU
+during each path; `service_cpu_s_by_thread` splits the service's by thread (MLflow tracking,
+scheduler, API, the benchmark's own polling, Ray's driver threads): on two busy cores that CPU is
+taken from the jobs.
 `worker_cpu_s` is the CPU of Ray's worker processes during each path: the same stages, so the
 difference is the workers' MLflow logging plus what the machine made the same work cost that round
 (on a shared VM, identical rounds differ by a few core-seconds).
