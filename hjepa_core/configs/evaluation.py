@@ -10,6 +10,15 @@ from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.configs.seeds import MAX_EPISODES, MAX_RUN_SEED
 
 
+class ProbeConfig(StrictModel):
+    """The energy-landscape probe (`hjepa_core.evaluation.probe`): a diagnostic that reads simulator state."""
+
+    states: int = Field(15, ge=0, le=1000, description="probe states on validation seeds (0: skip the probe)")
+    first_state: int = Field(0, ge=0, description="validation episode index of the first probe state")
+    warmup_steps: int = Field(6, ge=0, le=100, description="steps of one random direction before probing")
+    improve_margin_m: float = Field(0.02, ge=0, description="'improves': ends at least this much closer")
+
+
 class EvalConfig(StrictModel):
     """How many closed-loop episodes, what to record, and how success is judged."""
 
@@ -29,6 +38,7 @@ class EvalConfig(StrictModel):
         1, ge=0, description="torch intra-op threads while evaluating (0: leave torch's setting); planning's small "
         "batched ops run fastest on one, and several threads on a shared CPU can be many times slower",
     )
+    probe: ProbeConfig = Field(default_factory=ProbeConfig)
     media_fps: int = Field(10, ge=1, le=60)
     media_scale: int = Field(2, ge=1, le=8, description="nearest-neighbour upscaling of GIF frames")
 

@@ -13,6 +13,12 @@ How the sizes map onto the network (see `hjepa_core.models`):
   `predictor_heads` heads; each latent is split into `latent_tokens` tokens, so every latent size
   must divide into `latent_tokens`, and `predictor_dim` (and `encoder_dim` for vit) into its heads.
 - Level ℓ ≥ 2 predicts `stride`^(ℓ-1) environment steps ahead (K for level 2, K² for level 3).
+- Motion in the latent: the paper's f¹ sees a stack of k = 4 frames and the full proprio, velocity
+  included (`frame_stack=4, proprio_velocity=True`). The CPU recipe's f¹ is per frame
+  (`frame_stack=1, proprio_velocity=False`): the goal observation is still, and a latent that encodes
+  motion makes every moving candidate look far from it. The tabletop's end-effector is kinematic, so
+  one frame and the position determine what an action does; the block's own motion dies out within
+  a step or two of friction.
 - `inverse_dynamics` adds a small head that infers a_t from (z_t, z_{t+1}). It is not in the paper:
   DESIGN.md's science notes report that without an inverse-dynamics term eb_jepa's planning collapses
   (see `hjepa_core.training.objective`).
@@ -33,6 +39,10 @@ ObsMode = Literal["pixels", "state"]
 MAX_LEVELS = 3  # Appendix B
 PAPER_IMAGE_SIZE = 64  # Table VII
 PAPER_FRAME_STACK = 4  # Table VII
+# The CPU recipe's latent is per frame: one frame, and proprio without the end-effector velocity, so the
+# latent of a moving observation compares like with like with the still goal's (see `proprio_velocity`).
+DEFAULT_FRAME_STACK = 1
+PROPRIO_VELOCITY = slice(3, 6)  # the ee_vel entries of the env's proprio (envs.tabletop.PROPRIO_LAYOUT)
 PAPER_ACTION_DIM = 4  # §VII-A: 4-d end-effector deltas
 PAPER_PROPRIO_DIM = 7  # §VII-A
 DEFAULT_PRESET = "micro"  # the CPU default preset (planning benchmark and demo)
@@ -88,7 +98,15 @@ class ModelConfig(StrictModel):
     goal_fusion: GoalFusion = Field(
         "attention", description="concat: goal token joins the sequence; attention: tokens cross-attend (§XIII-A)"
     )
-    frame_stack: int = Field(PAPER_FRAME_STACK, ge=1, description="k frames per observation (Table VII: 4)")
+    frame_stack: int = Field(
+        DEFAULT_FRAME_STACK, ge=1, description="k frames per observation (Table VII: 4; the CPU recipe: 1, per frame)"
+    )
+    proprio_velocity: bool = Field(
+        False,
+        description="f¹ sees the end-effector velocity entries of proprio (the paper's stacked encoder: True). "
+        "Off by default: the goal is still, so a latent that carries motion ranks every moving candidate "
+        "far from it (the energy-landscape probe, `hjepa_core.evaluation.probe`)",
+    )
     obs_mode: ObsMode = "pixels"
     image_size: int = Field(PAPER_IMAGE_SIZE, ge=8, description="square frame side in pixels")
     action_dim: int = Field(PAPER_ACTION_DIM, ge=1)

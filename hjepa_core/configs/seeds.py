@@ -4,6 +4,9 @@ Collection trajectory i of a dataset with data seed s resets its env with
 `trajectory_seed(s, i)`, which lies in [0, 2**31). Evaluation episodes use
 `evaluation_seed(run_seed, episode)`, which lies in [2**31, 2**32). The two ranges are
 disjoint by construction, so no evaluation episode replays a training trajectory.
+Validation episodes (tuning, and the energy-landscape probe that guides it) use
+`validation_seed(episode)`, in the top of [2**31, 2**32) above every evaluation seed: disjoint
+from both, so nothing is tuned on an evaluation episode.
 """
 
 from __future__ import annotations
@@ -29,3 +32,13 @@ def evaluation_seed(run_seed: int, episode: int) -> int:
     if not 0 <= episode < MAX_EPISODES:
         raise ValueError(f"episode index must be in [0, {MAX_EPISODES}), got {episode}")
     return EVALUATION_SEED_BASE + run_seed * MAX_EPISODES + episode
+
+
+VALIDATION_SEED_BASE = EVALUATION_SEED_BASE + (MAX_RUN_SEED + 1) * MAX_EPISODES
+MAX_VALIDATION_EPISODES = 2**32 - VALIDATION_SEED_BASE
+
+
+def validation_seed(episode: int) -> int:
+    if not 0 <= episode < MAX_VALIDATION_EPISODES:
+        raise ValueError(f"validation episode index must be in [0, {MAX_VALIDATION_EPISODES}), got {episode}")
+    return VALIDATION_SEED_BASE + episode

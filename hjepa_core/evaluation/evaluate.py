@@ -31,6 +31,7 @@ from hjepa_core.evaluation.metrics import (
     plan_diversity,
     summarize_episodes,
 )
+from hjepa_core.evaluation.probe import probe_model
 from hjepa_core.logging import MetricLogger, NullLogger
 from hjepa_core.planning import make_planner
 from hjepa_core.planning.latent import model_device
@@ -161,6 +162,8 @@ def _evaluate_model(spec: EvalSpec, model: Any | None, logger: MetricLogger | No
         batch = episode_windows(logs, model.frame_stack, max(cfg.prediction_horizons), cfg.prediction_windows, spec.seed)
         batch = {key: value.to(model_device(model)) for key, value in batch.items()}
         result.update(latent_prediction_error(model, batch, cfg.prediction_horizons, spec.planner.objective.distance))
+    if model is not None and cfg.probe.states:
+        result.update(probe_model(model, spec.planner, spec.env, cfg.probe))
     logger.log_metrics({k: float(v) for k, v in result.items()}, step=cfg.episodes)
     if media_dir is not None and spec.env.obs_mode == "pixels":
         write_media(logs[: cfg.media_episodes], model, Path(media_dir), spec, logger)

@@ -6,7 +6,7 @@ scaled (collapse on near-uniform tabletop images starts with raw pixels), stacke
 encoded by a conv or a ViT-style patch backbone; proprio is standardised with the training data's
 per-dimension mean and std (buffers set by the trainer, saved with the weights: raw proprio is in
 metres and m/s, an order of magnitude below the pixel inputs, and it carries the velocity the
-actions change), projected by a small MLP and fused with the visual features (§IV-B). Every latent ends in a LayerNorm without affine parameters, so online
+actions change; `ModelConfig.proprio_velocity` says whether f¹ sees that velocity), projected by a small MLP and fused with the visual features (§IV-B). Every latent ends in a LayerNorm without affine parameters, so online
 latents, targets and predictions all live in the same layer-normalised space.
 """
 
@@ -15,12 +15,13 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from hjepa_core.configs.model import ModelConfig
+from hjepa_core.configs.model import PROPRIO_VELOCITY, ModelConfig
 
 PIXEL_MEAN = 0.5  # frames are mapped from [0, 255] to (x/255 - PIXEL_MEAN) / PIXEL_SCALE
 PIXEL_SCALE = 0.25
 MIN_INPUT_STD = 1e-2  # floor of the per-dimension std used to standardise proprio / state inputs
 CONV_KERNEL = 4  # each conv stage halves the resolution: kernel 4, stride 2, padding 1
+PROPRIO_VELOCITY_INDICES = range(PROPRIO_VELOCITY.start, PROPRIO_VELOCITY.stop)
 GROUPS_PER_NORM = 8  # GroupNorm groups in conv stages (fewer when the channels do not divide)
 
 
@@ -93,7 +94,13 @@ class ObservationEncoder(nn.Module):
         d, latent = cfg.encoder_dim, cfg.latent_dims[0]
         self.obs_mode = cfg.obs_mode
         self.backbone_kind = cfg.backbone if cfg.obs_mode == "pixels" else "state"
-        self.proprio = mlp(cfg.frame_stack * cfg.proprio_dim, d, d)
+        # which proprio entries f¹ sees: all, or all but the end-effector velocity (ModelConfig.proprio_velocity)
+        # Which proprio (and state) entries f¹ sees: all, or all but the end-effector velocity
+        # (ModelConfig.proprio_velocity). The env's state vector starts with its proprio, so the same
+        # indices hold the velocity there.
+        kept = self._kept(cfg.proprio_dim, cfg.proprio_velocity)
+        self.register_buffer("proprio_index", torch.tensor(kept, dtype=torch.long), persistent=False)
+        self.proprio = mlp(cfg.frame_stack * len(kept), d, d)
         if self.backbone_kind == "conv":
             self.backbone = ConvBackbone(cfg)
         elif self.backbone_kind == "vit":
@@ -101,7 +108,9 @@ class ObservationEncoder(nn.Module):
         else:
             if cfg.state_dim is None:
                 raise ValueError("state_dim: a state-mode encoder needs the state size")
-            self.backbone = mlp(cfg.frame_stack * cfg.state_dim, d, d)
+            state_kept = self._kept(cfg.state_dim, cfg.proprio_velocity)
+            self.register_buffer("state_index", torch.tensor(state_kept, dtype=torch.long), persistent=False)
+            self.backbone = mlp(cfg.frame_stack * len(state_kept), d, d)
         # vit fuses proprio as a token inside the backbone; conv and state fuse here
         fused = d if self.backbone_kind == "vit" else 2 * d
         self.head = nn.Sequential(mlp(fused, d, latent), latent_norm(latent))
@@ -111,6 +120,10 @@ class ObservationEncoder(nn.Module):
         state_dim = cfg.state_dim if cfg.obs_mode == "state" else 0  # empty buffers in pixels mode
         self.register_buffer("state_mean", torch.zeros(state_dim))
         self.register_buffer("state_std", torch.ones(state_dim))
+
+    @staticmethod
+    def _kept(dim: int, velocity: bool) -> list[int]:
+        return [i for i in range(dim) if velocity or i not in PROPRIO_VELOCITY_INDICES]
 
     @torch.no_grad()
     def set_input_statistics(self, stats: dict[str, tuple[Tensor, Tensor]]) -> None:
@@ -122,10 +135,11 @@ class ObservationEncoder(nn.Module):
     def prepare(self, obs: dict[str, Tensor]) -> dict[str, Tensor]:
         """Per-frame input processing: pixels uint8 [..., H, W, 3] -> normalised float [..., 3, H, W];
         proprio and state standardised."""
-        proprio = (obs["proprio"].float() - self.proprio_mean) / self.proprio_std
+        proprio = ((obs["proprio"].float() - self.proprio_mean) / self.proprio_std).index_select(-1, self.proprio_index)
         if self.obs_mode == "pixels":
             return {"pixels": normalise_pixels(obs["pixels"]), "proprio": proprio}
-        return {"state": (obs["state"].float() - self.state_mean) / self.state_std, "proprio": proprio}
+        state = ((obs["state"].float() - self.state_mean) / self.state_std).index_select(-1, self.state_index)
+        return {"state": state, "proprio": proprio}
 
     def encode_prepared(self, obs: dict[str, Tensor]) -> Tensor:
         """k-stacks of prepared observations ([B, k, 3, H, W] or [B, k, S], proprio [B, k, P]) -> [B, D1]."""

@@ -70,18 +70,23 @@ class LatentPlanner:
 
     @torch.inference_mode()
     def act(self, history: ObservationStack) -> np.ndarray:
+        return self.cem.plan(self.sequence_scorer(history))[0].cpu().numpy().astype(np.float32)
+
+    @torch.inference_mode()
+    def sequence_scorer(self, history: ObservationStack) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The function CEM maximises from this history: action sequences [N, H, A] -> J [N] (Eq. 14).
+        The energy-landscape probe scores its candidates with the same function."""
         if self.goal_z1 is None:
-            raise RuntimeError("call reset(goal, seed) before act()")
+            raise RuntimeError("call reset(goal, seed) before planning")
         z1 = self.model.encode(history.batch(self.device))  # [1, D1]
         token, score_fn = self.scorer(z1)
-        samples = self.cfg.cem.samples
-        z1_n = z1.expand(samples, -1)
-        token_n = token.expand(samples, -1) if token is not None else None
 
         def score(actions: torch.Tensor) -> torch.Tensor:
-            return score_fn(self.model.rollout(z1_n, actions, token_n), actions)
+            n = actions.shape[0]
+            token_n = token.expand(n, -1) if token is not None else None
+            return score_fn(self.model.rollout(z1.expand(n, -1), actions, token_n), actions)
 
-        return self.cem.plan(score)[0].cpu().numpy().astype(np.float32)
+        return score
 
     def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor | None, RolloutScore]:
         """Return (conditioning token for level 1 [1, D] | None, the score of a rollout)."""

@@ -1,0 +1,170 @@
+"""The energy-landscape probe: does a learned planner's energy rank action sequences like their true outcome?
+
+A DIAGNOSTIC THAT READS SIMULATOR STATE. It copies and restores the simulator to learn where each candidate
+really leads, and it is reachable only from evaluation and training reports, never from a planner: a planner
+gets a history and a goal observation (`hjepa_core.evaluation.episode`), and nothing here is handed to one.
+
+For each probe state (a reset on a validation seed, `hjepa_core.configs.seeds.validation_seed`, followed by
+`warmup_steps` of one random direction, so that the history moves as it does mid-episode):
+
+- candidates: the 26 constant directions of {-1, 0, 1}^3 minus 0, at unit norm, gripper still, over the
+  planner's horizon H;
+- energy: minus the planner's own Eq. 14 score of each candidate (`LatentPlanner.sequence_scorer`), from the
+  observed history toward the goal observation;
+- outcome: the task distance (`env.distance()`) after running the candidate in the restored simulator.
+
+Figures (medians and shares over the probe states):
+
+- `probe_rank_corr`: Spearman correlation between energy and outcome (1: the energy orders candidates
+  exactly as the outcome does; 0: no relation);
+- `probe_best_improves`: share of states where the lowest-energy candidate ends at least
+  `improve_margin_m` closer than the start;
+- `probe_best_regret_m`: mean true distance of the lowest-energy candidate minus the best candidate's;
+- `probe_static_corr_moving` / `probe_static_corr_still`: Spearman correlation between the latent distance
+  to the goal (the objective's distance) of each candidate's end observation and its true distance, with
+  the history as observed (moving) or as a still stack of the last frame (how a goal looks);
+- `probe_subgoal_toward_goal` (models with levels >= 2): share of states where level 2's proposed sub-goal
+  lies toward the goal: among the candidates' true observations K steps on, the one whose level-2 latent
+  is nearest the proposal ends closer to the goal than the start.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.stats import spearmanr
+
+from hjepa_core.configs.evaluation import ProbeConfig
+from hjepa_core.configs.planner import PlannerConfig
+from hjepa_core.configs.env import EnvConfig
+from hjepa_core.configs.seeds import validation_seed
+from hjepa_core.envs import make_env
+from hjepa_core.evaluation.episode import FrameBuffer
+from hjepa_core.planning.latent import model_device
+from hjepa_core.planning.objective import latent_distance
+from hjepa_core.planning.observations import ObservationStack
+
+GRIPPER_STILL = 0.0
+
+
+def direction_candidates(horizon: int, action_dim: int) -> torch.Tensor:
+    """The 26 unit directions of {-1, 0, 1}^3 minus 0, held for `horizon` steps: [26, H, A]."""
+    directions = [d for d in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(d)]
+    moves = torch.tensor(directions) / torch.tensor(directions).norm(dim=-1, keepdim=True)
+    actions = torch.full((len(directions), action_dim), GRIPPER_STILL)
+    actions[:, :3] = moves
+    return actions[:, None].expand(-1, horizon, -1).contiguous()
+
+
+def rank_correlation(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman's rho; 0 where either side is constant (no ranking to compare)."""
+    if np.ptp(x) == 0 or np.ptp(y) == 0:
+        return 0.0
+    return float(spearmanr(x, y).statistic)
+
+
+def simulate(env: Any, start: dict, frames: list, actions: np.ndarray, record_at: int) -> dict[str, Any]:
+    """Run one candidate from the saved state `start` (history `frames`): the final distance and history
+    stack, and the distance and history stack after step `record_at` (0-based)."""
+    env.set_sim_state(start)
+    buffer = FrameBuffer(len(frames))
+    buffer.frames.extend(frames)
+    run: dict[str, Any] = {}
+    for t, action in enumerate(actions):
+        obs, _, _, _, _ = env.step(action)
+        buffer.push(obs)
+        if t == record_at:
+            run.update(record_distance=env.distance(), record_stack=buffer.stack())
+    return {**run, "distance": env.distance(), "stack": buffer.stack()}
+
+
+@torch.inference_mode()
+def encode_stacks(model: Any, stacks: list[ObservationStack], level: int = 1) -> torch.Tensor:
+    """Target-encoder latents (how goals are embedded) of observation stacks, lifted to `level`: [N, D]."""
+    device = model_device(model)
+    batch = {key: torch.cat([s.batch(device)[key] for s in stacks]) for key in stacks[0].arrays}
+    z1 = model.encode_goal(batch)
+    return model.lift(z1, level, target=True) if level > 1 else z1
+
+
+@torch.inference_mode()
+def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict[str, float]:
+    """The probe's figures (module docstring) for a learned planner on the task of `env_cfg`."""
+    model = planner.model
+    horizon, k = planner.cfg.cem.horizon, model.frame_stack
+    candidates = direction_candidates(horizon, model.action_dim).to(planner.device)
+    actions_np = candidates.cpu().numpy()
+    stride = model.strides[0] if getattr(model, "levels", 1) >= 2 else None
+    distance_kind = planner.cfg.objective.distance
+    env = make_env(env_cfg)
+    rank, improves, regret, moving, still, toward = [], [], [], [], [], []
+    try:
+        for i in range(cfg.states):
+            seed = validation_seed(cfg.first_state + i)
+            obs, _ = env.reset(seed=seed)
+            rng = np.random.default_rng(seed)
+            warmup = np.append(rng.uniform(-1.0, 1.0, 3), GRIPPER_STILL).astype(np.float32)
+            buffer = FrameBuffer(k)
+            buffer.reset(obs)
+            for _ in range(cfg.warmup_steps):
+                obs, _, _, _, _ = env.step(warmup)
+                buffer.push(obs)
+            goal = ObservationStack.repeat(env.goal_observation(), k)
+            start, start_distance, frames = env.sim_state(), env.distance(), list(buffer.frames)
+
+            planner.reset(goal, seed)
+            energy = (-planner.sequence_scorer(buffer.stack())(candidates)).cpu().numpy()
+            runs = [simulate(env, start, frames, a, min(stride or 1, horizon) - 1) for a in actions_np]
+            outcome = np.array([r["distance"] for r in runs])
+            env.set_sim_state(start)
+
+            best = int(energy.argmin())
+            rank.append(rank_correlation(energy, outcome))
+            improves.append(float(outcome[best] <= start_distance - cfg.improve_margin_m))
+            regret.append(float(outcome[best] - outcome.min()))
+
+            goal_z = planner.goal_z1
+            finals = [r["stack"] for r in runs]
+            moving_z = encode_stacks(model, finals)
+            still_z = encode_stacks(model, [ObservationStack.repeat(_last(s), k) for s in finals])
+            moving.append(rank_correlation(latent_distance(moving_z, goal_z, distance_kind).cpu().numpy(), outcome))
+            still.append(rank_correlation(latent_distance(still_z, goal_z, distance_kind).cpu().numpy(), outcome))
+
+            if stride is not None:
+                history_z = model.lift(model.encode(buffer.stack().batch(planner.device)), 2)
+                proposal = model.propose_subgoal(history_z, model.lift(goal_z, 2, target=True), level=2)
+                bank = encode_stacks(model, [r["record_stack"] for r in runs], level=2)
+                nearest = int(latent_distance(bank, proposal, distance_kind).argmin())
+                toward.append(float(runs[nearest]["record_distance"] < start_distance))
+    finally:
+        env.close()
+    figures = {
+        "probe_rank_corr": float(np.median(rank)),
+        "probe_best_improves": float(np.mean(improves)),
+        "probe_best_regret_m": float(np.mean(regret)),
+        "probe_static_corr_moving": float(np.median(moving)),
+        "probe_static_corr_still": float(np.median(still)),
+        "probe_states": float(cfg.states),
+    }
+    if toward:
+        figures["probe_subgoal_toward_goal"] = float(np.mean(toward))
+    return figures
+
+
+def _last(stack: ObservationStack) -> dict[str, np.ndarray]:
+    return {key: value[-1] for key, value in stack.arrays.items()}
+
+
+def probe_model(model: Any, planner_cfg: PlannerConfig, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict[str, float]:
+    """The probe for the learned planner `planner_cfg.kind` built on `model` (flat or hierarchical)."""
+    from hjepa_core.planning import make_planner
+
+    was_training = model.training
+    model.eval()
+    try:
+        return energy_landscape(make_planner(planner_cfg, model, env_cfg), env_cfg, cfg)
+    finally:
+        model.train(was_training)
