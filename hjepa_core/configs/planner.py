@@ -66,6 +66,12 @@ class ObjectiveConfig(StrictModel):
         description="hierarchical: compare the lifted rollout with the sub-goal at t+K only (where the sub-goal "
         "is meant to be reached) or at every step of the horizon",
     )
+    final_goal_weight: float = Field(
+        1.0,
+        ge=0,
+        description="hierarchical: weight of the flat planner's distance to the final goal (level 1, whole "
+        "horizon) added to the sub-goal term; 0 scores against the sub-goal alone",
+    )
 
 
 class ReachCostConfig(StrictModel):

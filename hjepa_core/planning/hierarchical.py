@@ -14,6 +14,10 @@
      "horizon"` compares every step of the rollout instead. With three levels the level-3 view of the
      rollout at t + min(K^2, H) is compared with s_3 too: both views are concatenated, so the per-dimension
      distance averages over both levels' coordinates.
+     Beside the sub-goal term, `objective.final_goal_weight` adds the flat planner's term: the level-1
+     rollout's distance to the final goal over the whole horizon. Algorithm 1 leaves the score open ("with
+     respect to a sub-goal or final goal"); the sub-goal alone leaves the steps after t+K unscored, and a
+     wrong proposal then leads the plan astray with nothing to correct it (measured: README's results log).
 11.  Return the first action of the best sequence.
 """
 
@@ -22,6 +26,7 @@ from __future__ import annotations
 import torch
 
 from hjepa_core.planning.latent import LatentPlanner, RolloutScore
+from hjepa_core.planning.objective import discounted_distance
 
 
 class HierarchicalPlanner(LatentPlanner):
@@ -65,4 +70,10 @@ class HierarchicalPlanner(LatentPlanner):
         subgoals = self.subgoals(z1)
         self.last_subgoal = subgoals[0]
         target = torch.cat(subgoals, -1)
-        return subgoals[0], lambda latents, actions: self.objective(self.lifted_rollout(latents), target, actions)
+        weight, goal, cfg = self.cfg.objective.final_goal_weight, self.goal_z1, self.cfg.objective
+
+        def score(latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+            j = self.objective(self.lifted_rollout(latents), target, actions)
+            return j - weight * discounted_distance(latents, goal, cfg) if weight else j
+
+        return subgoals[0], score

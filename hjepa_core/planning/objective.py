@@ -29,9 +29,12 @@ def planning_objective(
 
     latents [N, H, D] (predicted z for t+1 ... t+H), goal [D] or [N, D], actions [N, H, A] -> J [N].
     """
+    return -discounted_distance(latents, goal, cfg) - cfg.action_penalty * actions.pow(2).sum(-1).sum(-1)
+
+
+def discounted_distance(latents: torch.Tensor, goal: torch.Tensor, cfg: ObjectiveConfig) -> torch.Tensor:
+    """Eq. 14's distance term, sum_tau gamma^(tau-t) d(z_tau, z_goal): latents [N, H, D], goal [D] or [N, D] -> [N]."""
     goal = goal.reshape(-1, 1, goal.shape[-1]) if goal.dim() == 2 else goal
     horizon = latents.shape[1]
     weights = cfg.discount ** torch.arange(horizon, device=latents.device, dtype=latents.dtype)
-    distance = (latent_distance(latents, goal, cfg.distance) * weights).sum(-1)
-    effort = actions.pow(2).sum(-1).sum(-1)
-    return -distance - cfg.action_penalty * effort
+    return (latent_distance(latents, goal, cfg.distance) * weights).sum(-1)
