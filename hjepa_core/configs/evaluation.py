@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, ValidationInfo, field_validator
 
 from hjepa_core.configs.base import StrictModel
@@ -15,7 +17,14 @@ class ProbeConfig(StrictModel):
 
     states: int = Field(15, ge=0, le=1000, description="probe states on validation seeds (0: skip the probe)")
     first_state: int = Field(0, ge=0, description="validation episode index of the first probe state")
-    warmup_steps: int = Field(6, ge=0, le=100, description="steps of one random direction before probing")
+    warmup: Literal["auto", "random", "expert"] = Field(
+        "auto",
+        description="how a probe state is reached after reset: `random` holds one random direction (a moving "
+        "history), `expert` runs the task's scripted expert (on Push it brings the pusher to the block, so "
+        "that candidates differ in where the block ends); `auto`: random on Reach, expert on Push",
+    )
+    warmup_steps: int = Field(6, ge=0, le=100, description="Reach: warm-up steps before probing")
+    push_warmup_steps: int = Field(15, ge=0, le=100, description="Push: warm-up steps before probing")
     improve_margin_m: float = Field(0.02, ge=0, description="'improves': ends at least this much closer")
 
 

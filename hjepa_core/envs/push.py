@@ -11,6 +11,12 @@ the block yaw uniformly in [0, pi/2), the goal-zone centre in the same region at
 plus the block half size). `distance` is the 3-D block-centre-to-`target_pos` distance (the x-y
 distance while the block rests on the table); success is distance < 5 cm by default. The goal
 zone is drawn as a green disc of that radius.
+
+Goal observation: the block resting upright at `target_pos`, and the pusher where a push leaves it,
+behind the block on the line from the block's start to the goal, touching its back face at push
+height (`goal_pusher_pos`). The goal is then a configuration the task can end in, and what the
+scripted pushes of the data end in. (An earlier goal showed the pusher at a rest pose far from the
+block; its energy pulled the pusher home and away from the block: 0 % for every learned planner.)
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from hjepa_core.envs.tabletop import IDENTITY_QUAT, TabletopEnv
 
 XY = slice(0, 2)
 MAX_BLOCK_YAW = 0.5 * np.pi  # a cube looks the same every quarter turn
+GOAL_PUSHER_GAP_M = 0.005  # goal pose: the pusher this far behind the block's back face
 CLEAR_PATH_MARGIN_M = 0.01  # extra room before a sweep of the end-effector counts as touching nothing
 
 
@@ -43,6 +50,7 @@ class PushEnv(TabletopEnv):
         dt = cfg.control_dt_s
         self._touch_radius = np.sqrt(3.0) * cfg.block_half_size_m + cfg.ee_radius_m + CLEAR_PATH_MARGIN_M
         self._fall_m = 0.5 * float(np.linalg.norm(self.model.opt.gravity)) * dt * dt
+        self._block_start = np.zeros(3)  # the episode's initial block centre (reset sets it)
 
     @property
     def block_rest_z(self) -> float:
@@ -61,14 +69,25 @@ class PushEnv(TabletopEnv):
         self._place_target(goal)
         quat = np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])
         self._set_block(block, quat, np.zeros(6))
+        self._block_start = block.copy()
 
     def distance(self) -> float:
         return math.dist(self._block_pos.tolist(), self.target_pos.tolist())
 
     def _pose_goal(self) -> None:
         self._set_block(self.target_pos, IDENTITY_QUAT, np.zeros(6))
-        self._place_ee(self.cfg.rest_ee_pos, self.cfg.rest_gripper_opening_m)
+        self._place_ee(self.goal_pusher_pos(), self.cfg.rest_gripper_opening_m)
         self._ee_vel = np.zeros(3)
+
+    def goal_pusher_pos(self) -> np.ndarray:
+        """Where a push leaves the pusher: behind the block at the goal, on the line from the block's
+        start to the goal, touching its back face, at push height (the block centre's height)."""
+        cfg = self.cfg
+        line = self.target_pos[XY] - self._block_start[XY]
+        direction = line / max(float(np.linalg.norm(line)), 1e-9)
+        xy = self.target_pos[XY] - (cfg.block_half_size_m + cfg.ee_radius_m + GOAL_PUSHER_GAP_M) * direction
+        z = min(max(cfg.block_half_size_m, cfg.workspace_low[2]), cfg.workspace_high[2])
+        return np.clip(np.array([*xy, z]), cfg.workspace_low, cfg.workspace_high)
 
     def _path_is_clear(self, start: list[float], end: list[float]) -> bool:
         # Distance from the block centre to the segment [start, end], against what it can reach.

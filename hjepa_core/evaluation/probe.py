@@ -4,8 +4,11 @@ A DIAGNOSTIC THAT READS SIMULATOR STATE. It copies and restores the simulator to
 really leads, and it is reachable only from evaluation and training reports, never from a planner: a planner
 gets a history and a goal observation (`hjepa_core.evaluation.episode`), and nothing here is handed to one.
 
-For each probe state (a reset on a validation seed, `hjepa_core.configs.seeds.validation_seed`, followed by
-`warmup_steps` of one random direction, so that the history moves as it does mid-episode):
+For each probe state (a reset on a validation seed, `hjepa_core.configs.seeds.validation_seed`, followed by a
+warm-up, so that the history moves as it does mid-episode):
+
+On Push the warm-up is the scripted expert by default (`ProbeConfig.warmup`): from a random pose almost no
+constant direction touches the block, every outcome is the same and nothing can be ranked.
 
 - candidates: the 26 constant directions of {-1, 0, 1}^3 minus 0, at unit norm, gripper still, over the
   planner's horizon H;
@@ -22,7 +25,7 @@ Figures (medians and shares over the probe states):
 - `probe_best_regret_m`: mean true distance of the lowest-energy candidate minus the best candidate's;
 - `probe_static_corr_moving` / `probe_static_corr_still`: Spearman correlation between the latent distance
   to the goal (the objective's distance) of each candidate's end observation and its true distance, with
-  the history as observed (moving) or as a still stack of the last frame (how a goal looks);
+  the history as observed (moving) or as a still stack of the last frame at zero velocity (how a goal looks);
 - `probe_subgoal_toward_goal` (models with levels >= 2): share of states where level 2's proposed sub-goal
   lies toward the goal: among the candidates' true observations K steps on, the one whose level-2 latent
   is nearest the proposal ends closer to the goal than the start.
@@ -31,6 +34,7 @@ Figures (medians and shares over the probe states):
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -42,8 +46,10 @@ from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.seeds import validation_seed
 from hjepa_core.envs import make_env
+from hjepa_core.envs.tabletop import PROPRIO_LAYOUT
 from hjepa_core.evaluation.episode import FrameBuffer
 from hjepa_core.planning.latent import model_device
+from hjepa_core.policies import make_policy
 from hjepa_core.planning.objective import latent_distance
 from hjepa_core.planning.observations import ObservationStack
 
@@ -57,6 +63,21 @@ def direction_candidates(horizon: int, action_dim: int) -> torch.Tensor:
     actions = torch.full((len(directions), action_dim), GRIPPER_STILL)
     actions[:, :3] = moves
     return actions[:, None].expand(-1, horizon, -1).contiguous()
+
+
+def warmup_steps(env_cfg: EnvConfig, cfg: ProbeConfig) -> int:
+    return cfg.push_warmup_steps if env_cfg.task == "push" else cfg.warmup_steps
+
+
+def warmup_policy(env: Any, cfg: ProbeConfig, rng: np.random.Generator) -> Callable[[], np.ndarray]:
+    """The warm-up's actions (ProbeConfig.warmup): one random direction held, or the task's scripted expert."""
+    kind = cfg.warmup if cfg.warmup != "auto" else ("expert" if env.cfg.task == "push" else "random")
+    if kind == "expert":
+        expert = make_policy("scripted", env, rng)
+        expert.reset()
+        return lambda: expert.act()
+    direction = np.append(rng.uniform(-1.0, 1.0, 3), GRIPPER_STILL).astype(np.float32)
+    return lambda: direction
 
 
 def rank_correlation(x: np.ndarray, y: np.ndarray) -> float:
@@ -105,12 +126,11 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
         for i in range(cfg.states):
             seed = validation_seed(cfg.first_state + i)
             obs, _ = env.reset(seed=seed)
-            rng = np.random.default_rng(seed)
-            warmup = np.append(rng.uniform(-1.0, 1.0, 3), GRIPPER_STILL).astype(np.float32)
             buffer = FrameBuffer(k)
             buffer.reset(obs)
-            for _ in range(cfg.warmup_steps):
-                obs, _, _, _, _ = env.step(warmup)
+            warmup = warmup_policy(env, cfg, np.random.default_rng(seed))
+            for _ in range(warmup_steps(env_cfg, cfg)):
+                obs, _, _, _, _ = env.step(warmup())
                 buffer.push(obs)
             goal = ObservationStack.repeat(env.goal_observation(), k)
             start, start_distance, frames = env.sim_state(), env.distance(), list(buffer.frames)
@@ -129,7 +149,7 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
             goal_z = planner.goal_z1
             finals = [r["stack"] for r in runs]
             moving_z = encode_stacks(model, finals)
-            still_z = encode_stacks(model, [ObservationStack.repeat(_last(s), k) for s in finals])
+            still_z = encode_stacks(model, [ObservationStack.repeat(at_rest(s), k) for s in finals])
             moving.append(rank_correlation(latent_distance(moving_z, goal_z, distance_kind).cpu().numpy(), outcome))
             still.append(rank_correlation(latent_distance(still_z, goal_z, distance_kind).cpu().numpy(), outcome))
 
@@ -154,8 +174,14 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
     return figures
 
 
-def _last(stack: ObservationStack) -> dict[str, np.ndarray]:
-    return {key: value[-1] for key, value in stack.arrays.items()}
+def at_rest(stack: ObservationStack) -> dict[str, np.ndarray]:
+    """The stack's last observation as it would look at rest, like a goal: end-effector velocity zeroed in
+    proprio (and in the state vector, which starts with the proprio)."""
+    still = {key: value[-1].copy() for key, value in stack.arrays.items()}
+    for key in ("proprio", "state"):
+        if key in still:
+            still[key][PROPRIO_LAYOUT["ee_vel"]] = 0.0
+    return still
 
 
 def probe_model(model: Any, planner_cfg: PlannerConfig, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict[str, float]:

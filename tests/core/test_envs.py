@@ -192,7 +192,7 @@ def test_goal_observation_shows_the_goal_and_leaves_the_episode_alone(task):
 
     assert goal.keys() == obs.keys()
     assert not np.array_equal(goal["pixels"], obs["pixels"])
-    expected_ee = before["target_pos"] if task == "reach" else np.array(cfg.rest_ee_pos)
+    expected_ee = before["target_pos"] if task == "reach" else env.goal_pusher_pos()
     np.testing.assert_allclose(goal["proprio"][:3], expected_ee, rtol=1e-6)
     np.testing.assert_array_equal(goal["proprio"][3:6], 0.0)
     assert goal["proprio"][6] == pytest.approx(cfg.rest_gripper_opening_m)
@@ -328,3 +328,26 @@ def test_state_observation_layout_matches_the_simulator():
 def test_bad_env_config_values_name_the_field(fields, named):
     with pytest.raises(ValidationError, match=named):
         EnvConfig(**{"task": "push", **fields})
+
+
+def test_push_goal_puts_the_pusher_behind_the_block_on_the_push_line():
+    """The Push goal is a configuration a push ends in: block at the goal, the pusher behind it on the
+    line from the block's start, touching its back face at push height (not a far rest pose)."""
+    cfg = EnvConfig(task="push", obs_mode="state")
+    env = make_env(cfg)
+    for seed in range(5):
+        env.reset(seed=seed)
+        start = env.sim_state()
+        env.step(np.array([0.5, -0.5, 0.0, 0.0], dtype=np.float32))  # the goal does not depend on the step
+        goal = env.goal_observation()
+        pusher = goal["proprio"][:3]
+        block_goal, block_start = start["target_pos"], start["block_pos"]
+        line = (block_goal - block_start)[:2] / np.linalg.norm((block_goal - block_start)[:2])
+        behind = block_goal[:2] - pusher[:2]
+        # on the push line, on the start's side of the goal
+        assert abs(line[0] * behind[1] - line[1] * behind[0]) == pytest.approx(0.0, abs=1e-6)
+        assert behind @ line > 0
+        gap = np.linalg.norm(behind) - cfg.block_half_size_m - cfg.ee_radius_m
+        assert 0.0 < gap < 0.01  # touching the back face, not overlapping it
+        assert pusher[2] == pytest.approx(max(cfg.block_half_size_m, cfg.workspace_low[2]))
+        np.testing.assert_allclose(goal["state"][STATE_LAYOUT["block_pos"]], block_goal, rtol=1e-6)

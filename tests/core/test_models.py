@@ -90,7 +90,7 @@ def test_parameter_count_is_the_instantiated_online_modules_without_ema_copies()
 def test_cpu_preset_shapes(name):
     model = build(name)
     d1, d2 = model.latent_dims
-    assert (model.levels, model.strides, model.action_dim, model.frame_stack) == (2, (4,), 4, 4)
+    assert (model.levels, model.strides, model.action_dim, model.frame_stack) == (2, (4,), 4, 1)  # CPU default: per-frame latent
     with torch.no_grad():
         z1 = model.encode(observation(model))
         goal = model.encode_goal(observation(model, seed=1))
@@ -270,3 +270,32 @@ def test_absurd_sizes_are_refused_naming_the_field(section, field, value):
             ModelConfig(preset="micro", **{field: value})
         else:
             TrainConfig(**{field: value})
+
+
+# ---------------------------------------------------------------- motion in the latent
+
+
+def test_the_velocity_indices_are_the_envs_ee_velocity():
+    from hjepa_core.configs.model import PROPRIO_VELOCITY
+    from hjepa_core.envs.tabletop import PROPRIO_LAYOUT, STATE_LAYOUT
+
+    assert PROPRIO_VELOCITY == PROPRIO_LAYOUT["ee_vel"] == STATE_LAYOUT["ee_vel"]
+
+
+@pytest.mark.parametrize("obs_mode", ["pixels", "state"])
+def test_the_per_frame_latent_ignores_velocity_and_the_paper_stack_sees_it(obs_mode):
+    """Default: one frame, no end-effector velocity (a moving history and the still goal compare like with
+    like). The paper's stacked encoder (frame_stack=4, proprio_velocity=True) stays available."""
+    extra = {"state_dim": 17} if obs_mode == "state" else {}
+    per_frame = build("nano", obs_mode=obs_mode, **extra)
+    paper = build("nano", obs_mode=obs_mode, frame_stack=4, proprio_velocity=True, **extra)
+    assert per_frame.frame_stack == 1 and not per_frame.config.proprio_velocity
+    for model, sees_velocity in ((per_frame, False), (paper, True)):
+        obs = observation(model)
+        moved = {key: value.clone() for key, value in obs.items()}
+        moved["proprio"][..., 3:6] += 1.0
+        if obs_mode == "state":
+            moved["state"][..., 3:6] += 1.0
+        with torch.no_grad():
+            same = torch.allclose(model.encode(obs), model.encode(moved))
+        assert same != sees_velocity

@@ -235,7 +235,7 @@ def test_collapse_detector_stops_a_run_early(dataset, tmp_path):
 def test_no_var_reg_drops_exactly_the_variance_term(dataset):
     data = open_dataset(dataset)
     cfg = TrainConfig(batch_size=16)
-    batch = WindowSampler(data, frame_stack=4, horizon=4, goal_min_offset=4, seed=0).sample(16)
+    batch = WindowSampler(data, frame_stack=1, horizon=4, goal_min_offset=4, seed=0).sample(16)
     losses = {}
     for flag in (False, True):
         torch.manual_seed(0)
@@ -276,7 +276,7 @@ def test_every_configuration_trains_all_its_online_parameters(dataset, model, ab
     data = synthetic_state_dataset() if model.get("obs_mode") == "state" else open_dataset(dataset)
     config = check_dataset(run_spec.model, data)
     net = HJEPA(config, run_spec.ablations)
-    sampler = WindowSampler(data, 4, run_spec.window_horizon, run_spec.goal_min_offset, seed=0)
+    sampler = WindowSampler(data, config.frame_stack, run_spec.window_horizon, run_spec.goal_min_offset, seed=0)
     losses = compute_losses(net, sampler.sample(16), run_spec.train)
     assert torch.isfinite(losses.loss)
     assert set(losses.latents) == set(range(1, net.levels + 1))
@@ -328,13 +328,14 @@ def test_a_trained_model_uses_its_actions(tmp_path):
     run_spec = TrainSpec(model=ModelConfig(preset="nano", image_size=IMAGE), train=TrainConfig(steps=800))
     model = load_model(train(run_spec, tmp_path / "train", tmp_path / "run"))
 
-    batch = WindowSampler(open_dataset(tmp_path / "held_out"), 4, 8, 4, seed=0).sample(256)
+    k = model.frame_stack
+    batch = WindowSampler(open_dataset(tmp_path / "held_out"), k, 8, 4, seed=0).sample(256)
     with torch.no_grad():
-        z = model.encode({"pixels": batch["pixels"][:, :4], "proprio": batch["proprio"][:, :4]})
-        last = {"pixels": batch["pixels"][:, 8:12], "proprio": batch["proprio"][:, 8:12]}  # the stack at t+8
+        z = model.encode({"pixels": batch["pixels"][:, :k], "proprio": batch["proprio"][:, :k]})
+        last = {"pixels": batch["pixels"][:, 8 : 8 + k], "proprio": batch["proprio"][:, 8 : 8 + k]}  # at t+8
         target = model.encode_goal(last)
         goal = model.lift(model.encode_goal({"pixels": batch["goal_pixels"], "proprio": batch["goal_proprio"]}), 2)
-        actions = batch["actions"][:, 3:11]
+        actions = batch["actions"][:, k - 1 : k - 1 + 8]
         shuffled = actions[torch.randperm(256, generator=torch.Generator().manual_seed(0))]
         true_error = (model.rollout(z, actions, goal)[:, -1] - target).abs().mean()
         shuffled_error = (model.rollout(z, shuffled, goal)[:, -1] - target).abs().mean()
