@@ -85,6 +85,9 @@ class TrainConfig(StrictModel):
     log_every: int = Field(10, ge=1, description="metrics every this many steps (and at step 0)")
     checkpoint_every: int = Field(500, ge=1, description="write out/ckpt-STEP.pt every this many steps")
     collapse: CollapseConfig = Field(default_factory=CollapseConfig)
+    probe_states: int = Field(
+        5, ge=0, le=100, description="energy-landscape probe states at every checkpoint, logged by step (0: off)"
+    )
 
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present, else CPU")
     amp: bool = Field(True, description="mixed precision on CUDA (bf16 where supported, else fp16 + GradScaler)")

@@ -7,7 +7,9 @@ a frame size, action size, observation mode or state size that does not match th
 
 Per step: draw a window batch (`hjepa_core.data.WindowSampler`), compute Eq. 12 (`objective`), one
 AdamW step (mixed precision on CUDA), then the EMA update of the targets (Eq. 8). Every `log_every`
-steps, from step 0, the losses and diagnostics go to the MetricLogger and the collapse detector.
+steps, from step 0, the losses and diagnostics go to the MetricLogger and the collapse detector. At
+every checkpoint a cheap energy-landscape probe (`hjepa_core.evaluation.probe`, `probe_states` states
+in the dataset's env) is logged by step too: whether the energy can plan, before any closed loop.
 """
 
 from __future__ import annotations
@@ -21,9 +23,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from hjepa_core.configs.evaluation import ProbeConfig
 from hjepa_core.configs.model import ModelConfig
+from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.configs.train import TrainSpec
 from hjepa_core.data import TrajectoryDataset, WindowSampler, open_dataset
+from hjepa_core.evaluation.probe import probe_model
 from hjepa_core.logging import MetricLogger, NullLogger
 from hjepa_core.models.hjepa import HJEPA
 from hjepa_core.training.checkpoint import (
@@ -116,6 +121,7 @@ class Trainer:
         self.cfg = spec.train
         self.logger = logger or NullLogger()
         self.dataset_info = dataset_metadata(dataset)
+        self.env_config = dataset.manifest.spec.env if dataset.manifest is not None else None  # for the probe
         self.model_config = check_dataset(spec.model, dataset)
         self.device = resolve_device(self.cfg.device)
         seed_everything(spec.seed)
@@ -198,6 +204,22 @@ class Trainer:
         metrics["collapsed"] = float(self.detector.update(step, min(stds), min(ranks)))
         return metrics
 
+    def probe(self) -> dict[str, float]:
+        """The cheap energy-landscape probe of the current model (`TrainConfig.probe_states` states) for each
+        learned planner it supports, logged at the current step; {} without states or a simulator to probe."""
+        if not self.cfg.probe_states or self.env_config is None:
+            return {}
+        probe_cfg = ProbeConfig(states=self.cfg.probe_states)
+        figures = {}
+        for kind in ("flat", "hierarchical")[: 2 if self.model.levels >= 2 else 1]:
+            planner = PlannerConfig(kind=kind, device=self.device.type)
+            for name, value in probe_model(self.model, planner, self.env_config, probe_cfg).items():
+                if name != "probe_states":
+                    figures[f"{name}_{kind}"] = value
+        self.logger.log_metrics(figures, self.step_count)
+        self.last_metrics.update(figures)  # the checkpoint and the stage result carry the latest figures
+        return figures
+
     # -- state
 
     def payload(self) -> dict[str, Any]:
@@ -264,9 +286,12 @@ def train(
             if metrics is not None:
                 bar.set_postfix(progress_fields(metrics), refresh=False)
             if trainer.step_count % spec.train.checkpoint_every == 0:
+                trainer.probe()
                 save_checkpoint(out / periodic_name(trainer.step_count), trainer.payload())
     if trainer.step_count < spec.train.steps and not trainer.detector.should_stop:
         return save_checkpoint(out / periodic_name(trainer.step_count), trainer.payload())
+    if trainer.step_count % spec.train.checkpoint_every:
+        trainer.probe()  # the final model is probed too
     return save_checkpoint(out / FINAL_NAME, trainer.payload())
 
 

@@ -6,14 +6,15 @@ database, a local MLflow store and the artifact folder; Ray runs locally. The de
 1. migrates the database, starts a local Ray and serves the real API (uvicorn on a free port of
    127.0.0.1) with the scheduler beside it, exactly as `hjepa serve` composes them;
 2. creates the member `demo` and a token, and submits the shipped sweeps (`examples/demo_sweep.yaml`,
-   `demo_sweep_flat.yaml`, `demo_reach.yaml`) over HTTP, each under an Idempotency-Key, so running
-   the demo again on the same data dir shows the same sweeps instead of repeating them;
+   `demo_sweep_flat.yaml`, `demo_sweep_levels3.yaml`: Reach over model sizes, data fractions and one,
+   two and three levels) over HTTP, each under an Idempotency-Key, so running the demo again on the
+   same data dir shows the same sweeps instead of repeating them;
 3. shows progress per stage (distinct jobs succeeded of all the demo needs) until every run is done;
 4. prints a results table (success per cell, mean ± σ over seeds), fits the scaling law (Eq. 15)
-   over the Push runs with factors P (trainable parameters of the model the run trained, counted by
-   `hjepa_core.models.parameter_count` from its spec: the train result does not carry it), D
-   (trajectories used: ceil(fraction x trajectories)) and L (levels), and prints the command that
-   opens the MLflow UI on the runs.
+   over the runs of the first sweep's task with factors P (trainable parameters of the model the run
+   trained, counted by `hjepa_core.models.parameter_count` from its spec: the train result does not
+   carry it), D (trajectories used: `hjepa_core.data.dataset.prefix_count`, as the trainer loads them)
+   and L (levels), and prints the command that opens the MLflow UI on the runs.
 
 The demo is a list of steps (`STEPS`) run in order over one shared `DemoContext`.
 """
@@ -24,7 +25,6 @@ import argparse
 import functools
 import hashlib
 import json
-import math
 import socket
 import sys
 import threading
@@ -38,9 +38,8 @@ from typing import Any
 from hjepa_core.configs.experiment import SweepSpec
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
-DEMO_SWEEPS = ("demo_sweep.yaml", "demo_sweep_flat.yaml", "demo_reach.yaml")
+DEMO_SWEEPS = ("demo_sweep.yaml", "demo_sweep_flat.yaml", "demo_sweep_levels3.yaml")
 DEMO_MEMBER = "demo"
-FIT_TASK = "push"  # the scaling fit is over one task's runs
 FIT_FACTORS = ("P", "D", "L")
 DEFAULT_TIMEOUT_S = 3600.0
 POLL_S = 1.0
@@ -104,12 +103,14 @@ def describe_sizing(ctx: DemoContext) -> None:
         print(f"  {sweep.path.name}: {spec.name}, {spec.size} runs ({grid}; seeds {spec.seeds}), task {base.task}, "
               f"{base.model.levels} level(s), planner {base.planner.kind}")
     base = ctx.sweeps[0].spec.base
-    print(f"  sizing: tiny CPU runs: {base.data.trajectories} trajectories of {base.data.episode_steps} steps at "
-          f"{base.data.image_size}x{base.data.image_size} {base.data.obs_mode}, {base.train.steps} training steps "
-          f"(batch {base.train.batch_size}), {base.evaluation.episodes} evaluation episodes per run, CPU model presets "
-          f"(their parameter counts P are in the table below).")
-    print("  At this scale success rates say little about H-JEPA itself; the demo shows the service doing the "
-          "whole job: collection, training, closed-loop evaluation, tracking and the scaling fit.")
+    observed = (f"{base.data.image_size}x{base.data.image_size} pixels" if base.data.obs_mode == "pixels"
+                else f"{base.data.obs_mode} observations")
+    print(f"  sizing: tiny CPU runs: {base.data.trajectories} trajectories of {base.data.episode_steps} steps of "
+          f"{observed}, {base.train.steps} training steps (batch {base.train.batch_size}), "
+          f"{base.evaluation.episodes} evaluation episodes per run, CPU model presets (their parameter counts P "
+          f"are in the table below).")
+    print("  Small enough for minutes on a CPU, large enough that success grows with P, D and L; the README's "
+          "results table holds the full recipe's figures.")
 
 
 def start_service(ctx: DemoContext) -> None:
@@ -186,11 +187,12 @@ def show_results(ctx: DemoContext) -> None:
 
 
 def fit_scaling(ctx: DemoContext) -> None:
-    """Eq. 15 over the Push runs: y = 1 - success, factors P, D, L; information weights from the episodes."""
+    """Eq. 15 over the first sweep's task: y = 1 - success, factors P, D, L; information weights from the episodes."""
     from hjepa_core.scaling import FitInputError, fit_scaling_law
 
-    rows = [r for r in ctx.rows if r.task == FIT_TASK and r.success is not None]
-    print(f"\nscaling fit (Eq. 15) over {len(rows)} finished {FIT_TASK} runs, factors {', '.join(FIT_FACTORS)}:")
+    task = ctx.sweeps[0].spec.base.task  # the fit is over one task's runs
+    rows = [r for r in ctx.rows if r.task == task and r.success is not None]
+    print(f"\nscaling fit (Eq. 15) over {len(rows)} finished {task} runs, factors {', '.join(FIT_FACTORS)}:")
     if rows and len({r.success for r in rows}) == 1:  # the fitter would fit numerical noise
         print(f"  no fit: success is {rows[0].success:.2f} in every run, so there is nothing for Eq. 15 to explain")
         return
@@ -325,6 +327,7 @@ def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
     import sqlalchemy as sa
 
     from hjepa_core.configs.experiment import ExperimentSpec
+    from hjepa_core.data.dataset import prefix_count
     from hjepa_core.models import parameter_count
     from service.models import ExperimentSpecRecord, Job, Run, RunJob
     from service.states import Stage
@@ -348,7 +351,7 @@ def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
         rows.append(RunRow(
             sweep=names[run.sweep_id], cell=run.cell, params=run.params, seed=run.seed, status=str(run.status),
             task=spec.task, success=metrics.get("success_rate"), episodes=metrics.get("episodes"),
-            P=params_of[key], D=math.ceil(spec.data.fraction * spec.data.trajectories),
+            P=params_of[key], D=prefix_count(spec.data.fraction, spec.data.trajectories),
             L=spec.ablations.levels(spec.model)))
     return rows
 

@@ -148,23 +148,34 @@ def trained(dataset, tmp_path_factory) -> tuple[Path, MemoryLogger, TrainSpec]:
 
 def test_short_training_lowers_prediction_loss_without_collapse(trained):
     checkpoint, logger, run_spec = trained
-    steps = [s for s, _ in logger.records]
+    records = [(s, m) for s, m in logger.records if "loss" in m]  # the training steps' metrics
+    steps = [s for s, _ in records]
     assert steps[0] == 0 and steps == list(range(0, 100, 10))  # logged from step 0
-    first = logger.records[0][1]
+    first = records[0][1]
     for key in ("pred_l1", "pred_l1_rollout", "pred_l2", "var", "cov", "std_mean_l1", "std_min_l1",
                 "rankme_l1", "std_mean_l2", "rankme_l2", "goal_sensitivity", "action_sensitivity"):
         assert key in first
 
-    prediction = [m["pred_l1"] + m["pred_l1_rollout"] for _, m in logger.records]
+    prediction = [m["pred_l1"] + m["pred_l1_rollout"] for _, m in records]
     assert sum(prediction[-3:]) / 3 < 0.6 * sum(prediction[:2]) / 2
     limits = run_spec.train.collapse
-    for _, m in logger.records:
+    for _, m in records:
         assert m["std_mean_l1"] > 2 * limits.min_std and m["rankme_l1"] > 2 * limits.min_rankme
         assert m["collapsed"] == 0.0
-    assert logger.records[-1][1]["std_mean_l1"] > first["std_mean_l1"]  # the variance term spreads the latents
+    assert records[-1][1]["std_mean_l1"] > first["std_mean_l1"]  # the variance term spreads the latents
 
     assert checkpoint.name == "final.pt"
     assert sorted(p.name for p in checkpoint.parent.iterdir()) == ["ckpt-0000050.pt", "ckpt-0000100.pt", "final.pt"]
+
+
+def test_every_checkpoint_logs_the_energy_probe_by_step(trained):
+    checkpoint, logger, run_spec = trained
+    probes = [(s, m) for s, m in logger.records if "probe_rank_corr_flat" in m]
+    assert [s for s, _ in probes] == [50, 100]  # checkpoint_every=50 over 100 steps
+    for _, figures in probes:
+        assert {"probe_best_improves_flat", "probe_rank_corr_hierarchical", "probe_subgoal_toward_goal_hierarchical"} <= set(figures)
+        assert all(-1.0 <= v <= 1.0 for k, v in figures.items() if "corr" in k)
+    assert read_checkpoint(checkpoint)["metrics"]["probe_rank_corr_flat"] == probes[-1][1]["probe_rank_corr_flat"]
 
 
 def test_load_model_gives_an_eval_model_with_its_dataset_metadata(trained, dataset):
@@ -229,7 +240,7 @@ def test_collapse_detector_stops_a_run_early(dataset, tmp_path):
     checkpoint = train(spec(steps=50, batch=8, log_every=1, collapse=never_healthy), dataset, tmp_path, logger=logger)
     payload = read_checkpoint(checkpoint)
     assert checkpoint.name == "final.pt" and payload["step"] == 2 and payload["collapsed"] is True
-    assert [m["collapsed"] for _, m in logger.records] == [0.0, 1.0]
+    assert [m["collapsed"] for _, m in logger.records if "loss" in m] == [0.0, 1.0]
 
 
 def test_no_var_reg_drops_exactly_the_variance_term(dataset):
@@ -311,7 +322,8 @@ def test_hjepa_train_takes_shapes_from_the_dataset_and_writes_checkpoints(datase
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["step"] == 3 and Path(result["checkpoint"]) == out / "final.pt"
     assert load_model(out / "final.pt").image_size == IMAGE
-    assert len((out / "metrics.jsonl").read_text().splitlines()) == 3
+    lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(lines) == 4 and "probe_rank_corr_flat" in lines[-1]["metrics"]  # 3 steps, then the final probe
 
     assert main(["train", "--dataset", str(dataset), "--out", str(tmp_path / "bad"), "--preset", "nano",
                  "--stride", "1"]) == 2
