@@ -131,7 +131,9 @@ def train_stage(
             for periodic in work.glob(PERIODIC_CHECKPOINTS):
                 periodic.unlink()
         result = {
-            "metrics": _numbers(state.get("metrics", {})),
+            # P and D as the stage knows them (the model it built, the trajectories it loaded): every
+            # consumer (fits, the demo) reads these instead of re-deriving them from the spec
+            "metrics": {**_numbers(state.get("metrics", {})), **scale_facts(spec, state)},
             "step": int(state["step"]),
             "details": {
                 "checkpoint": FINAL_CHECKPOINT,
@@ -144,6 +146,16 @@ def train_stage(
         store.publish(akey, work, meta={"stage": "train"})
         store.unmark(artifact_key(TRACKED, key))  # published: no later execution logs again
     return _result(store, akey)
+
+
+def scale_facts(spec: Any, state: Mapping[str, Any]) -> dict[str, float]:
+    """`params` (P: trainable parameters of the trained model) and `trajectories` (D: those it trained on)."""
+    from hjepa_core.configs.model import ModelConfig
+    from hjepa_core.models import parameter_count
+
+    config = ModelConfig.model_validate(state["model_config"])
+    return {"params": float(parameter_count(config, spec.ablations)),
+            "trajectories": float(state["dataset"]["trajectories"])}
 
 
 def evaluate_stage(

@@ -24,7 +24,7 @@ import numpy as np
 
 from hjepa_core.configs.scaling import ScalingFitConfig
 from hjepa_core.scaling.inputs import FitData
-from hjepa_core.scaling.nnls import nnls_normal
+from hjepa_core.scaling.nnls import batched_solve, nnls_normal
 
 CHUNK_ELEMENTS = 2_000_000  # problems x rows per batch: bounds memory at a few hundred MB
 GRID_CHUNK_PROBLEMS = 200_000  # NNLS problems per batched grid evaluation
@@ -184,7 +184,7 @@ def _gauss_newton(
     cross = sums[:, :p, p:-1] * scale_j[:, None, :] * active[:, :, None]  # A'WJ on the active columns
     jj = sums[:, p:-1, p:-1] * scale_j[:, :, None] * scale_j[:, None, :]  # J'WJ
     gram_act = np.where(active[:, :, None] & active[:, None, :], sums[:, :p, :p], 0.0) + np.eye(p) * ~active[:, None, :]
-    sensitivity = np.linalg.solve(gram_act, cross)  # (M, p, k)
+    sensitivity = batched_solve(gram_act, cross)  # (M, p, k)
     hess = jj - cross.transpose(0, 2, 1) @ sensitivity
     # J'Wr with r = y - A theta
     grad = scale_j * (sums[:, p:-1, -1] - np.einsum("mjp,mp->mj", sums[:, p:-1, :p], theta))
@@ -214,7 +214,7 @@ def _lm_step(
         diag = np.einsum("mii->mi", hess)
         lm_scale = np.maximum(diag, 1e-12 * np.maximum(diag.max(axis=1, keepdims=True), 1e-300))
         lhs = hess + damping[:, None, None] * lm_scale[:, :, None] * eye_k
-        step = np.linalg.solve(lhs, grad[..., None])[..., 0]
+        step = batched_solve(lhs, grad)
         change = np.einsum("mpk,mk->mp", sensitivity, step)  # theta moves by -change
         crossing = active & (state.theta < change)
         fraction = np.where(crossing, state.theta / np.where(crossing, change, 1.0), 1.0)

@@ -28,11 +28,17 @@ class NNLSSolution:
     active: np.ndarray  # (N, p) bool, theta > 0
 
 
-def _solve(matrices: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+def batched_solve(matrices: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """matrices (N, p, p) x = rhs, with rhs (N, p) or (N, p, k). A singular batch member (a bootstrap draw in
+    which two columns coincide, or whose objective is flat in some direction) gets the least-squares,
+    minimum-norm solution."""
+    vector = rhs.ndim == matrices.ndim - 1
+    b = rhs[..., None] if vector else rhs
     try:
-        return np.linalg.solve(matrices, rhs[..., None])[..., 0]
-    except np.linalg.LinAlgError:  # a singular batch member: least squares one at a time
-        return np.stack([np.linalg.lstsq(m, v, rcond=None)[0] for m, v in zip(matrices, rhs)]).reshape(rhs.shape)
+        x = np.linalg.solve(matrices, b)
+    except np.linalg.LinAlgError:
+        x = np.linalg.pinv(matrices) @ b
+    return x[..., 0] if vector else x
 
 
 def nnls_normal(gram: np.ndarray, rhs: np.ndarray, yy: np.ndarray) -> NNLSSolution:
@@ -62,7 +68,7 @@ def nnls_normal(gram: np.ndarray, rhs: np.ndarray, yy: np.ndarray) -> NNLSSoluti
         """
         sub_g = g[rows[:, None, None], support[None, :, None], support[None, None, :]]
         sub_b = b[rows[:, None], support[None, :]]
-        theta_s = _solve(sub_g + RIDGE * np.eye(support.size), sub_b)
+        theta_s = batched_solve(sub_g + RIDGE * np.eye(support.size), sub_b)
         # objective = yy - 2 b'theta + theta' G theta on the support (exact even with the ridge)
         quad = np.einsum("ni,nij,nj->n", theta_s, sub_g, theta_s)
         obj = yy[rows] - 2.0 * np.einsum("ni,ni->n", sub_b, theta_s) + quad

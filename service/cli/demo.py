@@ -12,9 +12,8 @@ database, a local MLflow store and the artifact folder; Ray runs locally. The de
 3. shows progress per stage (distinct jobs succeeded of all the demo needs) until every run is done;
 4. prints a results table (success per cell, mean ± σ over seeds), fits the scaling law (Eq. 15)
    over the runs of the first sweep's task with factors P (trainable parameters of the model the run
-   trained, counted by `hjepa_core.models.parameter_count` from its spec: the train result does not
-   carry it), D (trajectories used: `hjepa_core.data.dataset.prefix_count`, as the trainer loads them)
-   and L (levels), and prints the command that opens the MLflow UI on the runs.
+   trained) and D (trajectories it trained on), both as the train stage reports them (`params`,
+   `trajectories`; rows stored before it did fall back to counting from the spec), and L (levels), and prints the command that opens the MLflow UI on the runs.
 
 The demo is a list of steps (`STEPS`) run in order over one shared `DemoContext`.
 """
@@ -339,19 +338,22 @@ def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
         runs = session.execute(sa.select(Run, ExperimentSpecRecord.spec)
                                .join(ExperimentSpecRecord, ExperimentSpecRecord.spec_hash == Run.spec_hash)
                                .where(Run.sweep_id.in_(list(names))).order_by(Run.sweep_id, Run.cell)).all()
-        evaluations = dict(session.execute(sa.select(RunJob.run_id, Job.result).join(Job, Job.id == RunJob.job_id)
-                                           .where(RunJob.run_id.in_([r.id for r, _ in runs]),
-                                                  RunJob.stage == Stage.evaluate)).all())
+        results = {stage: dict(session.execute(sa.select(RunJob.run_id, Job.result).join(Job, Job.id == RunJob.job_id)
+                                               .where(RunJob.run_id.in_([r.id for r, _ in runs]),
+                                                      RunJob.stage == stage)).all())
+                   for stage in (Stage.train, Stage.evaluate)}
     for run, spec_json in runs:
         spec = ExperimentSpec.model_validate(spec_json)
+        trained = (results[Stage.train].get(run.id) or {}).get("metrics", {})  # P and D as the train stage reports them
         key = spec.model.model_dump_json() + spec.ablations.model_dump_json()
-        if key not in params_of:  # P: the trainable parameters of the model this run trained
+        if "params" not in trained and key not in params_of:  # a run trained before the stage reported P
             params_of[key] = parameter_count(spec.model, spec.ablations)
-        metrics = (evaluations.get(run.id) or {}).get("metrics", {})
+        metrics = (results[Stage.evaluate].get(run.id) or {}).get("metrics", {})
         rows.append(RunRow(
             sweep=names[run.sweep_id], cell=run.cell, params=run.params, seed=run.seed, status=str(run.status),
             task=spec.task, success=metrics.get("success_rate"), episodes=metrics.get("episodes"),
-            P=params_of[key], D=prefix_count(spec.data.fraction, spec.data.trajectories),
+            P=int(trained.get("params", params_of.get(key, 0))),
+            D=int(trained.get("trajectories", prefix_count(spec.data.fraction, spec.data.trajectories))),
             L=spec.ablations.levels(spec.model)))
     return rows
 

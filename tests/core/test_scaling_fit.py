@@ -130,3 +130,18 @@ def test_fit_data_matches_fit_scaling_law():
     table = simulate_runs(EQ15_EXAMPLE, 60, 200, np.random.default_rng(9))
     data = prepare_data(table, "success", ("P", "D", "L"), transform="1-x")
     np.testing.assert_allclose(fit_data(data, FAST).point, fit_scaling_law(table, config=FAST).point)
+
+
+def test_a_table_where_almost_every_run_failed_fits_instead_of_crashing():
+    """Regression: seven of eight runs at 0 % made some bootstrap draws flat in every direction, and the
+    Levenberg-Marquardt system singular (numpy.linalg.LinAlgError out of `hjepa demo`)."""
+    table = {
+        "success": [0.0] * 7 + [0.25],
+        "episodes": [4.0] * 8,
+        "P": [40_708] * 3 + [257_924] * 3 + [147_460] * 2,
+        "D": [10, 20, 40, 10, 20, 40, 20, 40],
+        "L": [2] * 6 + [1, 1],
+    }
+    fit = fit_scaling_law(table, target="success", factors=("P", "D", "L"), episodes="episodes").to_dict()
+    assert fit["n_points"] == 8
+    assert all(np.isfinite(est["value"]) for est in fit["params"].values() if est["value"] is not None)

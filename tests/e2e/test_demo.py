@@ -1,6 +1,6 @@
-"""`hjepa demo` end to end on tiny sweeps (the shipped ones take minutes): embedded service started,
-sweeps submitted over HTTP, results table, the scaling fit's verdict, the MLflow UI command; run
-again on the same data dir, it shows the same sweeps instead of repeating them."""
+"""`hjepa demo` end to end on small sweeps (the shipped ones take minutes): embedded service started,
+sweeps submitted over HTTP, results table, a scaling fit over runs whose P, D and L vary, the MLflow UI
+command; run again on the same data dir, it shows the same sweeps instead of repeating them."""
 
 from __future__ import annotations
 
@@ -11,33 +11,52 @@ from hjepa_core.models import parameter_count
 from service.cli import main
 from tests.e2e.specs import sweep_yaml
 
+# State-mode Reach learns in seconds (README: results log), so these runs' success varies with the model
+# size, the data and the levels, as the shipped demo's does, and Eq. 15 has something to fit.
+LEARNING = {
+    "data": {"trajectories": 40, "shard_size": 20, "episode_steps": 24, "obs_mode": "state"},
+    "train": {"steps": 150, "batch_size": 32, "log_every": 10, "checkpoint_every": 150, "probe_states": 0,
+              "device": "cpu"},
+    "evaluation": {"episodes": 4, "media_episodes": 0, "diversity_goals": 0, "prediction_windows": 0},
+}
 
-def test_the_demo_runs_sweeps_through_the_service_and_reports(tmp_path, capsys):
-    push = tmp_path / "push.yaml"
-    push.write_text(sweep_yaml("tiny-push", {"data.fraction": [0.5, 1.0]}, seeds=[0, 1], task="push"))
-    reach = tmp_path / "reach.yaml"
-    reach.write_text(sweep_yaml("tiny-reach", seeds=[0, 1]))
-    args = ["demo", "--data-dir", str(tmp_path / "data"), "--sweep", str(push), "--sweep", str(reach), "--quiet"]
+
+def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_path, capsys):
+    levels2 = tmp_path / "levels2.yaml"
+    grid = {"model.preset": ["nano", "micro"], "data.fraction": [0.25, 0.5, 1.0]}  # the fit needs 8 settings
+    levels2.write_text(sweep_yaml("tiny-levels2", grid, model={"preset": "nano", "levels": 2},
+                                  planner={"kind": "hierarchical"}, **LEARNING))
+    levels1 = tmp_path / "levels1.yaml"
+    levels1.write_text(sweep_yaml("tiny-levels1", {"data.fraction": [0.5, 1.0]}, model={"preset": "micro", "levels": 1},
+                                  **LEARNING))
+    args = ["demo", "--data-dir", str(tmp_path / "data"), "--sweep", str(levels2), "--sweep", str(levels1), "--quiet"]
 
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert "sweep 1 tiny-push: 4 runs, 9 new jobs" in out and "sweep 2 tiny-reach: 2 runs" in out
-    assert "sizing: tiny CPU runs: 4 trajectories of 16 steps at 16x16 pixels, 4 training steps" in out
-    params = parameter_count(ModelConfig(preset="nano", image_size=16))
+    assert "sweep 1 tiny-levels2: 6 runs" in out and "sweep 2 tiny-levels1: 2 runs" in out
+    assert "sizing: tiny CPU runs: 40 trajectories of 24 steps of state observations, 150 training steps" in out
+    nano = parameter_count(ModelConfig(preset="nano", obs_mode="state", state_dim=17))
     rows = [line for line in out.splitlines() if line.startswith("  tiny-")]
-    assert [line.split()[:2] for line in rows] == [["tiny-push", "fraction=0.5"], ["tiny-push", "fraction=1.0"],
-                                                   ["tiny-reach", "default"]]
-    for line in rows:
-        assert f"{params:,}" in line and "2/2 seeds" in line
-        assert re.search(r"\d\.\d\d ± \d\.\d\d", line)  # mean ± σ over the two seeds
-    assert re.search(r"fraction=0\.5\s+[\d,]+\s+2\s+2", rows[0])  # D = 0.5 x 4 trajectories, L = 2
-    assert "scaling fit (Eq. 15) over 4 finished push runs" in out
-    verdict = out.split("scaling fit (Eq. 15)")[1].splitlines()[1]
-    assert verdict.startswith("  no fit: ")  # one preset (P constant): the fit cannot run, and says why
+    micro1 = parameter_count(ModelConfig(preset="micro", levels=1, obs_mode="state", state_dim=17))
+    assert [line.split()[:3] for line in rows] == [
+        ["tiny-levels2", "preset=nano", "fraction=0.25"], ["tiny-levels2", "preset=nano", "fraction=0.5"],
+        ["tiny-levels2", "preset=nano", "fraction=1.0"], ["tiny-levels2", "preset=micro", "fraction=0.25"],
+        ["tiny-levels2", "preset=micro", "fraction=0.5"], ["tiny-levels2", "preset=micro", "fraction=1.0"],
+        ["tiny-levels1", "fraction=0.5", f"{micro1:,}"], ["tiny-levels1", "fraction=1.0", f"{micro1:,}"],
+    ]
+    assert f"{nano:,}" in rows[0] and all("1/1 seeds" in row for row in rows)
+    assert re.search(r"fraction=0\.25\s+[\d,]+\s+10\s+2", rows[0])  # D = 0.25 x 40 trajectories, L = 2
+    assert re.search(r"fraction=0\.5\s+[\d,]+\s+20\s+1", rows[6])  # L = 1
+
+    fit = out.split("scaling fit (Eq. 15) over 8 finished reach runs, factors P, D, L:")[1]
+    assert "no fit" not in fit.splitlines()[1]  # a fit, not a refusal
+    for name in ("alpha_P", "alpha_D", "alpha_L", "epsilon"):
+        assert re.search(rf"^  {name}\s", fit, re.MULTILINE), name
+    assert re.search(r"R² (-?\d\.\d{3}|-) over 8 runs", fit)
     mlflow_db = (tmp_path / "data" / "mlflow.db").resolve()
     assert f"mlflow ui --backend-store-uri sqlite:///{mlflow_db}" in out
 
     assert main(args) == 0  # again: the same sweeps, shown, not run again
     again = capsys.readouterr().out
-    assert "sweep 1 tiny-push: 4 runs (submitted by an earlier demo: shown again)" in again
+    assert "sweep 1 tiny-levels2: 6 runs (submitted by an earlier demo: shown again)" in again
     assert [line for line in again.splitlines() if line.startswith("  tiny-")] == rows

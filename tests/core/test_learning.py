@@ -1,0 +1,40 @@
+"""A learning regression test: the state-mode Reach recipe learns to plan (not a timed assertion).
+
+State observations take pixels out of the question, so this checks the rest of the learner: the
+per-frame latent without velocity (`ModelConfig.proprio_velocity`), the losses, and the planners'
+energy. Before the latent compared like with like it planned to 10 % here (README's results log).
+About 2 minutes on 2 cores."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from hjepa_core.configs.data import CollectSpec
+from hjepa_core.configs.env import EnvConfig
+from hjepa_core.configs.evaluation import EvalConfig, EvalSpec
+from hjepa_core.configs.model import ModelConfig
+from hjepa_core.configs.planner import PlannerConfig
+from hjepa_core.configs.train import TrainConfig, TrainSpec
+from hjepa_core.data import collect
+from hjepa_core.evaluation.evaluate import evaluate
+from hjepa_core.training import train
+
+REACH = EnvConfig(task="reach", obs_mode="state")
+
+
+@pytest.mark.slow
+def test_the_state_mode_reach_recipe_plans_to_the_target(tmp_path):
+    torch.set_num_threads(1)
+    collect(CollectSpec(env=REACH, trajectories=300), tmp_path / "data")
+    spec = TrainSpec(model=ModelConfig(obs_mode="state", state_dim=17), train=TrainConfig(steps=1500, probe_states=0))
+    checkpoint = train(spec, tmp_path / "data", tmp_path / "run")
+    for kind in ("flat", "hierarchical"):
+        result = evaluate(
+            EvalSpec(env=REACH, planner=PlannerConfig(kind=kind, device="cpu"),
+                     evaluation=EvalConfig(episodes=20, media_episodes=0, prediction_windows=0)),
+            checkpoint,
+        )
+        assert result["reads_state"] == 0.0
+        assert result["success_rate"] >= 0.8, (kind, result["success_rate"], result["probe_rank_corr"])
+        assert result["probe_rank_corr"] > 0.4
