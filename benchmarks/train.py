@@ -9,6 +9,9 @@ then, in the same run and interleaved so that both share the machine's load:
 - `bare_samples_per_s`: a plain loop over an identical model on one in-memory batch: the same loss,
   backward, AdamW step and EMA lerp, nothing else;
 - `ratio` = samples_per_s / bare_samples_per_s (target >= 0.9);
+- `frame_stack`: 1 is the per-frame latent (the default), 4 the paper's stacked encoder with velocity
+  (`--frame-stack 4`); a window of k+R frames encodes k-stacks at each position, so k = 4 moves and
+  convolves four times the pixels per encoded position;
 - `gflops_per_s`: FLOPs of one training step (forward + backward, counted by
   torch.utils.flop_counter.FlopCounterMode) times steps per second of the project's loop.
 
@@ -47,6 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-size", type=int, default=64, help="Table VII: 64")
     parser.add_argument("--trajectories", type=int, default=16, help="trajectories collected for the dataset")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per loop (>= log_every, to include logging)")
+    parser.add_argument("--frame-stack", type=int, default=ModelConfig.model_fields["frame_stack"].default,
+                        help="frames per observation (default: the per-frame latent's 1; the paper's stack: 4)")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
 
@@ -118,7 +123,8 @@ def run(args: argparse.Namespace) -> dict:
         dataset = open_dataset(Path(tmp))
 
         spec = TrainSpec(
-            model=ModelConfig(preset=args.preset, image_size=args.image_size),
+            model=ModelConfig(preset=args.preset, image_size=args.image_size, frame_stack=args.frame_stack,
+                              proprio_velocity=args.frame_stack > 1),
             train=TrainConfig(batch_size=args.batch_size, device=args.device, steps=10**6),
         )
         trainer = Trainer(spec, dataset)
@@ -147,6 +153,7 @@ def run(args: argparse.Namespace) -> dict:
         "params": count_parameters(trainer.model),
         "batch_size": batch,
         "image_size": args.image_size,
+        "frame_stack": args.frame_stack,
         "log_every": spec.train.log_every,
         "threads": torch.get_num_threads(),
         "device": str(device),
