@@ -59,7 +59,7 @@ SWEEP_CASES = {
                              seeds=list(range(6))), JSON, 422, ["body", "grid"]),
     "oversized grid of bad values": (with_(grid={"data.fraction": [f"x{i}" for i in range(60)]}), JSON, 422,
                                      ["body", "grid"]),
-    "conflicting field": (with_(base__env={"image_size": 32}), JSON, 422, ["body", "base"]),
+    "conflicting field": (with_(base__env={"image_size": 48}), JSON, 422, ["body", "base"]),
     "unsupported media type": ("name: s", {"content-type": "image/png"}, 415, ["header", "content-type"]),
     "body too large": ("name: s\n# " + "x" * API_LIMITS["max_body_bytes"], YAML, 413, ["body"]),
 }
