@@ -18,12 +18,11 @@ from hjepa_core.configs.policy import PolicyMix
 from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_TRAJECTORIES
 
 PAPER_TRAJECTORIES = 200_000  # §VII-B; far beyond CPU scale, so not the default
-DEFAULT_TRAJECTORIES = 300  # the CPU recipe: ~90 MiB of 32x32 pixels in memory at 100 steps
-CPU_IMAGE_SIZE = 32  # the CPU recipe's frames (the paper's are 64x64: examples/recipes/paper_train.yaml)
+DEFAULT_TRAJECTORIES = 300  # the CPU recipe: ~370 MiB of 64x64 pixels in memory at 100 steps
 DEFAULT_SHARD_SIZE = 25  # trajectories per shard: one unit of (Ray) work, a few seconds to collect
 DEFAULT_COMPRESSION_LEVEL = 6  # zlib default: ~5 ms per 64x64 100-step trajectory, ~50x smaller than raw
 
-_ENV_DEFAULTS = EnvConfig.model_fields  # one source of truth for episode_steps and obs_mode
+_ENV_DEFAULTS = EnvConfig.model_fields  # one source of truth for episode_steps, image_size, obs_mode
 
 
 class CollectSpec(StrictModel):
@@ -67,7 +66,7 @@ class DataConfig(StrictModel):
     fraction: float = Field(1.0, gt=0.0, le=1.0, description="nested-prefix share of the collection used")
     policy_mix: PolicyMix = Field(default_factory=PolicyMix)
     episode_steps: int = Field(_ENV_DEFAULTS["episode_steps"].default, ge=1)
-    image_size: int = Field(CPU_IMAGE_SIZE, ge=MIN_IMAGE_SIZE, le=MAX_IMAGE_SIZE, description="the CPU recipe: 32")
+    image_size: int = Field(_ENV_DEFAULTS["image_size"].default, ge=MIN_IMAGE_SIZE, le=MAX_IMAGE_SIZE)
     obs_mode: Literal["pixels", "state"] = _ENV_DEFAULTS["obs_mode"].default
     data_seed: int = Field(0, ge=0, le=MAX_DATA_SEED)
     shard_size: int = Field(DEFAULT_SHARD_SIZE, ge=1, le=MAX_TRAJECTORIES)

@@ -1,6 +1,6 @@
 """Training configs (paper §III-C, Table VII; DESIGN.md's science notes) and the train stage's spec.
 
-Defaults: AdamW, lr 2e-4 and EMA momentum 0.996 from Table VII, batch 64 and 6,000 steps (the CPU recipe) (the momentum rises
+Defaults: AdamW, lr 2e-4 and EMA momentum 0.996 from Table VII, batch 64 and 3,000 steps (the CPU recipe) (the momentum rises
 linearly to 1.0 over training, as in I-JEPA); the loss weights are VICReg's 25 / 25 / 1 (prediction /
 variance / covariance), which the science notes found necessary to keep a small conv encoder from
 collapsing on near-uniform tabletop images. The paper gives no weight decay; 0.05 is I-JEPA's start.
@@ -21,9 +21,9 @@ VICREG_PREDICTION_WEIGHT = 25.0
 VICREG_VARIANCE_WEIGHT = 25.0
 VICREG_COVARIANCE_WEIGHT = 1.0
 
-# The CPU recipe (README, docs/results.md): 6,000 steps at batch 64 train the per-frame micro model on
-# 32x32 frames in about 8 minutes on 2 cores. Table VII's batch is 128 (examples/recipes/paper_train.yaml).
-CPU_RECIPE_STEPS = 6000
+# The CPU recipe (README, docs/results.md): 3,000 steps at batch 64 train the per-frame micro model on
+# 64x64 frames in about 8-9 minutes on one core. Table VII's batch is 128 (examples/recipes/paper_train.yaml).
+CPU_RECIPE_STEPS = 3000
 CPU_RECIPE_BATCH_SIZE = 64
 
 # Upper bounds that only refuse absurd requests (a typo of extra zeros), far above any real run.
@@ -47,7 +47,7 @@ class CollapseConfig(StrictModel):
 class TrainConfig(StrictModel):
     """Optimisation, loss weights (Eq. 12), EMA schedule (Eq. 8), logging and checkpoints."""
 
-    steps: int = Field(CPU_RECIPE_STEPS, ge=1, le=MAX_STEPS, description="optimizer steps (the CPU recipe: about 8 min)")
+    steps: int = Field(CPU_RECIPE_STEPS, ge=1, le=MAX_STEPS, description="optimizer steps (the CPU recipe: about 8-9 min)")
     batch_size: int = Field(
         CPU_RECIPE_BATCH_SIZE, ge=2, le=MAX_BATCH_SIZE, description="Table VII: 128; the CPU recipe: 64 (>= 2 for batch statistics)"
     )
