@@ -1,7 +1,7 @@
 """Training configs (paper §III-C, Table VII; DESIGN.md's science notes) and the train stage's spec.
 
-Defaults: AdamW, lr 2e-4 and EMA momentum 0.996 from Table VII, batch 64 and 3,000 steps (the CPU recipe) (the momentum rises
-linearly to 1.0 over training, as in I-JEPA); the loss weights are VICReg's 25 / 25 / 1 (prediction /
+Defaults: AdamW, lr 2e-4 and EMA momentum 0.996 from Table VII (the momentum rises linearly to 1.0
+over training, as in I-JEPA), batch 64 and 3,000 steps (the CPU recipe; Table VII's batch is 128); the loss weights are VICReg's 25 / 25 / 1 (prediction /
 variance / covariance), which the science notes found necessary to keep a small conv encoder from
 collapsing on near-uniform tabletop images. The paper gives no weight decay; 0.05 is I-JEPA's start.
 The inverse-dynamics weight `lambda_idm` (not in the paper) is 1.0; see `hjepa_core.training.objective`.

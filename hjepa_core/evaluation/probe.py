@@ -4,11 +4,10 @@ A DIAGNOSTIC THAT READS SIMULATOR STATE. It copies and restores the simulator to
 really leads, and it is reachable only from evaluation and training reports, never from a planner: a planner
 gets a history and a goal observation (`hjepa_core.evaluation.episode`), and nothing here is handed to one.
 
-For each probe state (a reset on a validation seed, `hjepa_core.configs.seeds.validation_seed`, followed by a
-warm-up, so that the history moves as it does mid-episode):
-
-On Push the warm-up is the scripted expert by default (`ProbeConfig.warmup`): from a random pose almost no
-constant direction touches the block, every outcome is the same and nothing can be ranked.
+A probe state is a reset on a validation seed (`hjepa_core.configs.seeds.validation_seed`) followed by a
+warm-up, so that the history moves as it does mid-episode. On Push the warm-up is the scripted expert by
+default (`ProbeConfig.warmup`): from a random pose almost no constant direction touches the block, every
+outcome is the same and nothing can be ranked. In each probe state:
 
 - candidates: the 26 constant directions of {-1, 0, 1}^3 minus 0, at unit norm, gripper still, over the
   planner's horizon H;
@@ -41,17 +40,18 @@ import numpy as np
 import torch
 from scipy.stats import spearmanr
 
+from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.evaluation import ProbeConfig
 from hjepa_core.configs.planner import PlannerConfig
-from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.seeds import validation_seed
 from hjepa_core.envs import make_env
 from hjepa_core.envs.tabletop import PROPRIO_LAYOUT
 from hjepa_core.evaluation.episode import FrameBuffer
+from hjepa_core.planning import make_planner
 from hjepa_core.planning.latent import model_device
-from hjepa_core.policies import make_policy
 from hjepa_core.planning.objective import latent_distance
 from hjepa_core.planning.observations import ObservationStack
+from hjepa_core.policies import make_policy
 
 GRIPPER_STILL = 0.0
 
@@ -139,7 +139,6 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
             energy = (-planner.sequence_scorer(buffer.stack())(candidates)).cpu().numpy()
             runs = [simulate(env, start, frames, a, min(stride or 1, horizon) - 1) for a in actions_np]
             outcome = np.array([r["distance"] for r in runs])
-            env.set_sim_state(start)
 
             best = int(energy.argmin())
             rank.append(rank_correlation(energy, outcome))
@@ -186,8 +185,6 @@ def at_rest(stack: ObservationStack) -> dict[str, np.ndarray]:
 
 def probe_model(model: Any, planner_cfg: PlannerConfig, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict[str, float]:
     """The probe for the learned planner `planner_cfg.kind` built on `model` (flat or hierarchical)."""
-    from hjepa_core.planning import make_planner
-
     was_training = model.training
     model.eval()
     try:

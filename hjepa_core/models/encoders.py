@@ -6,7 +6,9 @@ scaled (collapse on near-uniform tabletop images starts with raw pixels), stacke
 encoded by a conv or a ViT-style patch backbone; proprio is standardised with the training data's
 per-dimension mean and std (buffers set by the trainer, saved with the weights: raw proprio is in
 metres and m/s, an order of magnitude below the pixel inputs, and it carries the velocity the
-actions change; `ModelConfig.proprio_velocity` says whether f¹ sees that velocity), projected by a small MLP and fused with the visual features (§IV-B). Every latent ends in a LayerNorm without affine parameters, so online
+actions change; `ModelConfig.proprio_velocity` says whether f¹ sees that velocity), projected by a
+small MLP and fused with the visual features (§IV-B). Every latent ends in a LayerNorm without affine
+parameters, so online
 latents, targets and predictions all live in the same layer-normalised space.
 """
 
@@ -94,7 +96,6 @@ class ObservationEncoder(nn.Module):
         d, latent = cfg.encoder_dim, cfg.latent_dims[0]
         self.obs_mode = cfg.obs_mode
         self.backbone_kind = cfg.backbone if cfg.obs_mode == "pixels" else "state"
-        # which proprio entries f¹ sees: all, or all but the end-effector velocity (ModelConfig.proprio_velocity)
         # Which proprio (and state) entries f¹ sees: all, or all but the end-effector velocity
         # (ModelConfig.proprio_velocity). The env's state vector starts with its proprio, so the same
         # indices hold the velocity there.

@@ -13,7 +13,8 @@ database, a local MLflow store and the artifact folder; Ray runs locally. The de
 4. prints a results table (success per cell, mean ± σ over seeds), fits the scaling law (Eq. 15)
    over the runs of the first sweep's task with factors P (trainable parameters of the model the run
    trained) and D (trajectories it trained on), both as the train stage reports them (`params`,
-   `trajectories`; rows stored before it did fall back to counting from the spec), and L (levels), and prints the command that opens the MLflow UI on the runs.
+   `trajectories`; rows stored before it did fall back to counting from the spec), and L (levels),
+   and prints the command that opens the MLflow UI on the runs.
 
 The demo is a list of steps (`STEPS`) run in order over one shared `DemoContext`.
 """
