@@ -1,6 +1,6 @@
 """The H-JEPA model config (paper §III-B, §IV-D, Tables III, V, VII) and the Table V ablation flags.
 
-A ModelConfig is either a preset name (the size table in `hjepa_core.models.presets`) with optional
+A ModelConfig is either a preset name (the size table in `hjepa_core.configs.presets`) with optional
 overrides, or every size field given explicitly (`preset=None`). After validation every field holds
 a concrete value, so the config's canonical JSON and hash say exactly which network is built.
 
@@ -31,6 +31,7 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from hjepa_core.configs.base import StrictModel
+from hjepa_core.configs.presets import PRESETS
 
 Backbone = Literal["conv", "vit"]
 GoalFusion = Literal["concat", "attention"]
@@ -121,9 +122,6 @@ class ModelConfig(StrictModel):
         name = data.get("preset", DEFAULT_PRESET)
         if name is None:
             return data
-        # Imported here because hjepa_core.models imports this module.
-        from hjepa_core.models.presets import PRESETS
-
         if name not in PRESETS:
             raise ValueError(f"preset: unknown preset {name!r}; known presets: {', '.join(PRESETS)}")
         sizes = dict(PRESETS[name].sizes)

@@ -13,7 +13,6 @@ from typing import Protocol
 
 from fastapi import FastAPI
 
-from hjepa_core.configs.experiment import ExperimentSpec
 from service.api import errors
 from service.api.limits import BodyLimit
 from service.api.routes import artifacts, fits, health, jobs, runs, sweeps, users
@@ -39,7 +38,6 @@ def create_app(settings: Settings | None = None, services: Sequence[BackgroundSe
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        ExperimentSpec(task="reach")  # warm up: the first validation imports the model code (seconds)
         for service in services:
             service.start(database, settings)
         try:

@@ -12,7 +12,8 @@ import argparse
 import json
 
 from hjepa_core.configs.model import DEFAULT_PRESET, ModelConfig
-from hjepa_core.models import PRESETS, parameter_count
+from hjepa_core.configs.presets import PRESETS
+from hjepa_core.models import parameter_count
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

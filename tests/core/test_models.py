@@ -7,15 +7,8 @@ import torch
 from pydantic import ValidationError
 
 from hjepa_core.configs.model import AblationConfig, ModelConfig
-from hjepa_core.models import (
-    CPU_PRESETS,
-    HJEPA,
-    PAPER_PRESETS,
-    PAPER_TOLERANCE,
-    PRESETS,
-    count_parameters,
-    parameter_count,
-)
+from hjepa_core.configs.presets import CPU_PRESETS, PAPER_PRESETS, PAPER_TOLERANCE, PRESETS
+from hjepa_core.models import HJEPA, count_parameters, parameter_count
 
 IMAGE = 32  # small frames keep the CPU tests fast
 B, N, H = 3, 5, 6

@@ -1,5 +1,8 @@
 """The model size table: the paper's Table III variants and CPU-scale presets of the same structure.
 
+Plain data (no torch), so validating a `ModelConfig` against it stays cheap: the API validates
+every submitted spec and never builds a network.
+
 Paper presets use the ViT backbone of §VII-F (encoder depth 6, predictor depth 4, latents 512/256 as
 in Table VII) and differ in width; each one's parameter count P (counted from the built module, see
 `hjepa_core.models.params`) is within ±15 % of Table III. Table III's K = 4 and K = 8 variants differ
@@ -8,10 +11,9 @@ only in the stride, which changes no parameter, so both share one architecture (
 
 CPU presets (nano < micro < mini, about 0.1 M to 2 M) keep the structure — two levels, K = 4,
 action-conditioned g¹ with sub-goal and horizon tokens, goal-conditioned g² — with the cheap conv
-backbone, so a scaling sweep runs here in minutes. `micro` is the CPU default preset
-(`hjepa_core.configs.model.DEFAULT_PRESET`): a rollout of 64 CEM candidates over 8 steps takes about
-5 ms on one CPU core of this machine (0.6 ms per batched step), so 3 CEM iterations fit the planning
-benchmark's 20 ms per action; `mini` takes about 4x longer.
+backbone, so a scaling sweep runs on a CPU in minutes. `micro` is the CPU default preset
+(`hjepa_core.configs.model.DEFAULT_PRESET`): small enough that 3 CEM iterations of 64 candidates over
+8 steps fit the planning benchmark's 20 ms per action on one CPU core; `mini` is about 4x slower.
 
 Every preset lists three latent sizes (levels 1-3); a config with fewer levels uses the first ones.
 """
