@@ -20,6 +20,7 @@ import torch
 
 from hjepa_core.configs.evaluation import EvalSpec
 from hjepa_core.configs.seeds import evaluation_seed
+from hjepa_core.devices import resolve_device as checkpoint_device  # where a loaded checkpoint runs
 from hjepa_core.envs import make_env
 from hjepa_core.envs.tabletop import ACTION_DIM, STATE_DIM
 from hjepa_core.evaluation.episode import EpisodeLog, FrameBuffer, ObservationPlanner, run_episode
@@ -55,15 +56,6 @@ def check_model_fits(model: Any, spec: EvalSpec) -> None:
     state_dim = getattr(model, "state_dim", None)
     if env.obs_mode == "state" and state_dim is not None and state_dim != STATE_DIM:
         raise ValueError(f"state_dim: the checkpoint expects state_dim={state_dim}, the env gives {STATE_DIM}")
-
-
-def checkpoint_device(requested: str) -> torch.device:
-    """Where a loaded checkpoint runs: planner.device, with `auto` = CUDA when present, else CPU."""
-    if requested == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if requested == "cuda" and not torch.cuda.is_available():
-        raise ValueError("planner.device='cuda' but no CUDA device is available")
-    return torch.device(requested)
 
 
 def load_checkpoint(checkpoint: Path, device: str = "auto") -> Any:

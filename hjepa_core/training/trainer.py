@@ -1,4 +1,5 @@
-"""The train stage: `train(spec, dataset, out) -> checkpoint` (DESIGN.md's stage functions).
+"""The train stage: `train(spec, dataset, out) -> checkpoint` (a stage function:
+it knows nothing of Ray, SQL or MLflow; `workers.tasks` wraps it).
 
 Pure in its inputs: the same spec, dataset and seed give the same weights on CPU, and a run stopped
 at step n and resumed from its checkpoint reaches the weights of an uninterrupted one. Bad configs —
@@ -28,6 +29,7 @@ from hjepa_core.configs.model import ModelConfig
 from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.configs.train import TrainSpec
 from hjepa_core.data import TrajectoryDataset, WindowSampler, open_dataset
+from hjepa_core.devices import resolve_device
 from hjepa_core.evaluation.probe import probe_model
 from hjepa_core.logging import MetricLogger, NullLogger
 from hjepa_core.models.hjepa import HJEPA
@@ -48,14 +50,6 @@ PIXELS, STATE, PROPRIO = "pixels", "state", "proprio"
 
 
 # ---------------------------------------------------------------- set-up
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("train.device: 'cuda' was asked for but no CUDA device is available")
-    return torch.device(name)
 
 
 def seed_everything(seed: int) -> None:
@@ -123,7 +117,7 @@ class Trainer:
         self.dataset_info = dataset_metadata(dataset)
         self.env_config = dataset.manifest.spec.env if dataset.manifest is not None else None  # for the probe
         self.model_config = check_dataset(spec.model, dataset)
-        self.device = resolve_device(self.cfg.device)
+        self.device = resolve_device(self.cfg.device, "train.device")
         seed_everything(spec.seed)
         self.sampler = WindowSampler(
             dataset,

@@ -22,7 +22,8 @@ from pydantic import ValidationError
 
 from hjepa_core.configs.evaluation import EvalSpec
 from hjepa_core.configs.planner import LEARNED_KINDS, PlannerKind
-from hjepa_core.evaluation.evaluate import checkpoint_device, evaluate_model, load_checkpoint
+from hjepa_core.devices import resolve_device
+from hjepa_core.evaluation.evaluate import evaluate_model, load_checkpoint
 from hjepa_core.evaluation.metrics import aggregate_seeds
 from hjepa_core.logging import JsonlLogger
 
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         model = load_checkpoint(args.checkpoint, "cpu") if args.checkpoint is not None else None
         spec = spec_from_args(args, model)
         if model is not None:
-            model = model.to(checkpoint_device(spec.planner.device))
+            model = model.to(resolve_device(spec.planner.device, "planner.device"))
     except (ValueError, ValidationError, OSError, yaml.YAMLError) as err:
         print(f"hjepa evaluate: {err}", file=sys.stderr)
         return 2
