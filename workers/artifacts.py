@@ -34,12 +34,13 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlparse
 
+from hjepa_core.data.store import sha256_file
+
 MARKER = "_COMPLETE"
 STAGING_DIR = "_staging"
 TMP_DIR = "_tmp"
 _RESERVED = {STAGING_DIR, TMP_DIR}
 _SEGMENT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-_CHUNK = 1 << 20  # bytes read at a time while hashing
 
 
 class ArtifactError(Exception):
@@ -102,14 +103,6 @@ class Completion:
             created_at=data["created_at"],
             meta=data.get("meta", {}),
         )
-
-
-def sha256_file(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(_CHUNK):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def directory_checksums(directory: Path) -> dict[str, dict[str, Any]]:

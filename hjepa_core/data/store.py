@@ -157,6 +157,7 @@ def remove_temp_files(directory: Path, prefix: str = "") -> list[Path]:
 
 
 def sha256_file(path: Path) -> str:
+    """The hex SHA-256 of a file, read a chunk at a time (shards here, every artifact file in `workers`)."""
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         while chunk := f.read(_HASH_CHUNK):

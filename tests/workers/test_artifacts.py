@@ -5,6 +5,7 @@ import threading
 
 import pytest
 
+from hjepa_core.data.store import sha256_file
 from workers.artifacts import (
     MARKER,
     ChecksumMismatch,
@@ -12,7 +13,6 @@ from workers.artifacts import (
     LocalArtifactStore,
     artifact_key,
     open_store,
-    sha256_file,
 )
 
 
