@@ -139,13 +139,6 @@ def start_runs(connection: sa.Connection, run_ids: Collection[int], now: datetim
         connection.execute(START_RUNS, {"run_ids": part, "now": now})
 
 
-def runs_of_jobs(session: Session, job_ids: Collection[int]) -> set[int]:
-    runs: set[int] = set()
-    for part in chunks(job_ids):
-        runs |= set(session.scalars(sa.select(RunJob.run_id).where(RunJob.job_id.in_(part))))
-    return runs
-
-
 def _apply_run_statuses(session: Session, rows, now: datetime) -> dict[int, RunStatus]:
     """Rows of (run id, cancelled, run status, job status): update runs whose status changed."""
     jobs: dict[int, list[JobStatus]] = defaultdict(list)

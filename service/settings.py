@@ -7,7 +7,6 @@ the SQLite database, the local MLflow store and the artifact folder. A team depl
 
 from __future__ import annotations
 
-from functools import lru_cache
 from pathlib import Path
 
 from pydantic import Field, SecretStr, model_validator
@@ -60,8 +59,3 @@ class Settings(BaseSettings):
         if root.startswith("file://"):
             return Path(root.removeprefix("file://"))
         return None if "://" in root else Path(root)
-
-
-@lru_cache
-def get_settings() -> Settings:
-    return Settings()

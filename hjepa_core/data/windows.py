@@ -82,10 +82,6 @@ class WindowSampler:
         self._segment = np.arange(-frame_stack + 1, horizon + 1)  # offsets from t
         self._stack = np.arange(-frame_stack + 1, 1)  # offsets from g
 
-    @property
-    def window_length(self) -> int:
-        return self.frame_stack + self.horizon
-
     def sample_indices(self, batch_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(trajectory n, time t, goal g) for `batch_size` windows, each int64 [B]."""
         n = self.rng.integers(0, self.dataset.num_trajectories, size=batch_size)
