@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import tempfile
 import time
 from collections.abc import Sequence
@@ -51,7 +50,7 @@ from hjepa_core.scaling import EQ15_FACTORS, EQ15_TRANSFORM, TARGET_TRANSFORMS, 
 from hjepa_core.scaling.inputs import MAX_FACTORS
 from service import crud
 from service.db import Database
-from service.models import NAME_LENGTH, ExperimentSpecRecord, Fit, Run, Sweep, User
+from service.models import MAX_ID, NAME_LENGTH, ExperimentSpecRecord, Fit, Run, Sweep, User
 from service.settings import Settings
 from service.states import RunStatus
 
@@ -63,7 +62,6 @@ MODEL_FACTORS = frozenset(EQ15_FACTORS)  # factors that only a learned world mod
 EPISODES_COLUMN = "evaluation episodes"  # the weights column handed to the fitter (not a metric name)
 RUN_ID_COLUMN = "run_id"
 
-MAX_ID = 2**31 - 1  # ids are 32-bit integers in both databases
 MAX_BOOTSTRAP = 10_000  # resamples one request may ask for (the fit runs inside the request)
 MAX_FIT_RUNS = 10_000  # runs one fit may use
 MAX_FILTERS = 20
@@ -417,18 +415,18 @@ def log_to_mlflow(tracking_uri: str, sweep_id: int | None, key: str, owner: str,
     from mlflow.entities import Metric
 
     from workers.tracking import (
-        FAIL_FAST_HTTP,
         client_for,
         code_version,
         ensure_run,
         experiment_for_sweep,
+        fail_fast_http,
         flatten_params,
         log_params_once,
     )
+    from workers.uris import absolute_uri
 
-    for name, value in FAIL_FAST_HTTP.items():
-        os.environ.setdefault(name, value)
-    uri = _absolute_tracking_uri(tracking_uri)
+    fail_fast_http()
+    uri = absolute_uri(tracking_uri)  # the store the scheduler logs runs to
     try:
         client = client_for(uri)
         experiment_id = experiment_for_sweep(client, sweep_id) if sweep_id else _fits_experiment(client)
@@ -461,13 +459,3 @@ def _fits_experiment(client: Any) -> str:
         return found.experiment_id
     location = local_artifact_location(str(client.tracking_uri), FIT_KIND + "s")
     return client.create_experiment(FITS_EXPERIMENT, artifact_location=location)
-
-
-def _absolute_tracking_uri(uri: str) -> str:
-    """The scheduler's form of a local store's URI (an absolute SQLite path, its folder created)."""
-    prefix = "sqlite:///"
-    if not uri.startswith(prefix):
-        return uri
-    path = Path(uri.removeprefix(prefix)).resolve()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return prefix + path.as_posix()

@@ -20,6 +20,7 @@ JSONType = sa.JSON().with_variant(postgresql.JSONB(), "postgresql")
 NAME_LENGTH = 128
 HASH_LENGTH = 64
 IDEMPOTENCY_KEY_LENGTH = 200
+MAX_ID = 2**31 - 1  # ids are 32-bit integers in both databases
 
 
 def utcnow() -> datetime:

@@ -47,7 +47,6 @@ from concurrent import futures
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import StrEnum
-from pathlib import Path
 from typing import Any
 
 import ray
@@ -70,7 +69,8 @@ from workers.tasks import (
     run_train,
     shard_count,
 )
-from workers.tracking import FAIL_FAST_HTTP, SQLITE_PREFIX, finish_run, start_tracked_run
+from workers.tracking import fail_fast_http, finish_run, start_tracked_run
+from workers.uris import SQLITE_PREFIX, absolute_uri
 
 log = logging.getLogger("hjepa.scheduler")
 
@@ -108,16 +108,6 @@ def default_worker_id() -> str:
     return f"scheduler-{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
 
 
-def absolute_uri(uri: str) -> str:
-    """A URI every Ray worker reads the same way, whatever its working directory: relative SQLite
-    paths and plain folders become absolute."""
-    if uri.startswith(SQLITE_PREFIX):
-        return SQLITE_PREFIX + Path(uri.removeprefix(SQLITE_PREFIX)).resolve().as_posix()
-    if "://" not in uri:
-        return Path(uri).resolve().as_uri()
-    return uri
-
-
 def failure(error: BaseException) -> tuple[str, bool]:
     """What to record for a failed task, and whether retrying can help. A stage that refused its
     input (ValueError, which includes pydantic's ValidationError) fails the same way every time;
@@ -136,8 +126,7 @@ class RunTracking:
     pool. Never raises: while MLflow is unreachable, stages run untracked (see the module docstring)."""
 
     def __init__(self, db: Database, queue: JobQueue, tracking_uri: str, config: SchedulerConfig):
-        for name, value in FAIL_FAST_HTTP.items():  # fail in seconds, not MLflow's minutes of retries
-            os.environ.setdefault(name, value)
+        fail_fast_http()  # fail in seconds, not MLflow's minutes of retries
         self.db = db
         self.queue = queue
         self.tracking_uri = tracking_uri

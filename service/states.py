@@ -11,11 +11,12 @@ from __future__ import annotations
 
 from enum import StrEnum
 
+from hjepa_core.configs.experiment import STAGES
 
-class Stage(StrEnum):
-    collect = "collect"
-    train = "train"
-    evaluate = "evaluate"
+
+# The stages are the experiment's (`ExperimentSpec.stage_specs`); the enum only gives SQL and the API
+# a type for them, in their order.
+Stage = StrEnum("Stage", [(name, name) for name in STAGES], module=__name__)
 
 
 class JobStatus(StrEnum):

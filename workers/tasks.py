@@ -35,7 +35,8 @@ import ray  # noqa: E402
 
 from hjepa_core.logging import MetricLogger, NullLogger  # noqa: E402
 from workers.artifacts import ArtifactStore, artifact_key, open_store  # noqa: E402
-from workers.tracking import MlflowMetricLogger, TrackingTarget  # noqa: E402
+from workers.metric_logger import MlflowMetricLogger  # noqa: E402
+from workers.tracking import TrackingTarget  # noqa: E402
 
 DATASET, CHECKPOINT, EVALUATION = "dataset", "checkpoint", "evaluation"  # artifact kinds
 TRACKED = "tracked"  # marks (`ArtifactStore.mark`) of jobs whose stage has started logging to MLflow,
@@ -43,7 +44,6 @@ TRACKED = "tracked"  # marks (`ArtifactStore.mark`) of jobs whose stage has star
 RESULT_FILE = "result.json"  # the task's result, stored inside its artifact: a retry returns it as is
 FINAL_CHECKPOINT = "final.pt"  # hjepa_core.training's name for the finished run's checkpoint
 PERIODIC_CHECKPOINTS = "ckpt-*.pt"
-KEEP_PERIODIC_CHECKPOINTS = False  # final.pt holds everything; periodic ones only serve resumption
 LOGGER_CLOSE_TIMEOUT_S = 30.0  # how long a finished stage waits for MLflow before giving up on it
 RAY_MAX_RETRIES = 1  # immediate retries by Ray on worker death; the queue handles the rest
 MIB = 1 << 20
@@ -127,9 +127,8 @@ def train_stage(
         else:
             mlflow = {}
         state = read_checkpoint(final)
-        if not KEEP_PERIODIC_CHECKPOINTS:
-            for periodic in work.glob(PERIODIC_CHECKPOINTS):
-                periodic.unlink()
+        for periodic in work.glob(PERIODIC_CHECKPOINTS):  # final.pt holds everything; these only served resumption
+            periodic.unlink()
         result = {
             # P and D as the stage knows them (the model it built, the trajectories it loaded): every
             # consumer (fits, the demo) reads these instead of re-deriving them from the spec

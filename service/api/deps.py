@@ -16,11 +16,10 @@ from sqlalchemy.orm import Session
 
 from service import auth
 from service.db import Database
-from service.models import User
+from service.models import MAX_ID, User
 from service.settings import Settings
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
-MAX_ID = 2**31 - 1  # ids are 32-bit integers in both databases
 MAX_PAGE = 1000
 MAX_OFFSET = 10_000_000
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hjepa_core.configs.experiment import SweepSpec
+from hjepa_core.configs.experiment import STAGES, SweepSpec
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 DEMO_SWEEPS = ("demo_sweep.yaml", "demo_sweep_flat.yaml", "demo_sweep_levels3.yaml")
@@ -44,7 +44,6 @@ FIT_FACTORS = ("P", "D", "L")
 DEFAULT_TIMEOUT_S = 3600.0
 POLL_S = 1.0
 SERVER_START_TIMEOUT_S = 60.0
-STAGE_ORDER = ("collect", "train", "evaluate")
 EXIT_INCOMPLETE = 1
 
 
@@ -155,7 +154,7 @@ def watch_progress(ctx: DemoContext) -> None:
     deadline = ctx.started + ctx.timeout
     counts = stage_progress(ctx.db, ctx.sweep_ids)
     bars = {stage: tqdm(total=counts[stage]["total"], desc=f"{stage:<8}", unit="job", disable=not ctx.progress,
-                        dynamic_ncols=True, file=sys.stdout) for stage in STAGE_ORDER if stage in counts}
+                        dynamic_ncols=True, file=sys.stdout) for stage in STAGES if stage in counts}
     shown: dict[str, dict[str, int]] = {}
     try:
         while True:
@@ -231,8 +230,8 @@ def _number(value: float | None) -> str:
 
 
 def show_mlflow(ctx: DemoContext) -> None:
-    from service.scheduler import absolute_uri
     from workers.tracking import experiment_name
+    from workers.uris import absolute_uri
 
     experiments = ", ".join(experiment_name(i) for i in ctx.sweep_ids)
     print(f"\nMLflow: every run with its params, curves, metrics and rollout GIFs (experiments {experiments}):")

@@ -6,13 +6,13 @@ import argparse
 import sys
 import time
 
+from hjepa_core.configs.experiment import STAGES
 from service.client import ApiError, Client
+from service.states import RUN_FINAL
 
 BAR_WIDTH = 30
 RUN_ORDER = ("succeeded", "running", "queued", "failed", "cancelled")
 JOB_ORDER = ("succeeded", "running", "leased", "queued", "blocked", "failed", "upstream_failed", "cancelled")
-STAGES = ("collect", "train", "evaluate")
-FINAL_RUNS = {"succeeded", "failed", "cancelled"}
 
 
 def bar(done: int, total: int, width: int = BAR_WIDTH) -> str:
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace, client: Client | None = None) -> int:
         while True:
             sweep = client.sweep(args.sweep)
             print(render(sweep), flush=True)
-            if not args.watch or set(sweep["runs"]) <= FINAL_RUNS:
+            if not args.watch or set(sweep["runs"]) <= RUN_FINAL:
                 return 0
             time.sleep(args.watch)
             print()

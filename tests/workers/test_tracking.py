@@ -9,10 +9,10 @@ import pytest
 from mlflow import MlflowClient
 
 from hjepa_core.configs.base import StrictModel
+from workers.metric_logger import MlflowMetricLogger
 from workers.tracking import (
     CONFIG_ARTIFACT,
     RUN_KEY_TAG,
-    MlflowMetricLogger,
     ParamConflictError,
     client_for,
     code_version,
