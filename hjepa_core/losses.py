@@ -2,7 +2,7 @@
 
 Normalisation. Eq. 10 and 11 are printed as plain sums over dimensions. We divide both by the latent
 size d, as VICReg does, so the weights λ keep their meaning across latent sizes and VICReg's
-25 / 25 / 1 (prediction / variance / covariance, DESIGN.md's science notes) carry over unchanged.
+25 / 25 / 1 (prediction / variance / covariance, `hjepa_core.configs.train`) carry over unchanged.
 Embeddings are [N, d] with the batch (and time) along the first axis. The batch statistics are
 computed in float32 with autocast off, so mixed-precision training does not round them.
 """

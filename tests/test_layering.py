@@ -1,4 +1,4 @@
-"""DESIGN.md's one-direction rule: hjepa_core imports no web/DB/Ray code, workers never service."""
+"""The layering runs one way (README's layout): hjepa_core imports no web/DB/Ray code, workers never service."""
 
 import ast
 import pathlib
@@ -29,7 +29,7 @@ def test_package_imports_respect_layering(package):
         for f in (ROOT / package).rglob("*.py")
     }
     offenders = {k: v for k, v in offenders.items() if v}
-    assert offenders == {}, f"{package} breaks the layering of DESIGN.md: {offenders}"
+    assert offenders == {}, f"{package} breaks the one-way layering: {offenders}"
 
 
 def test_layering_check_detects_a_violation(tmp_path):

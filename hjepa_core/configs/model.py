@@ -20,8 +20,8 @@ How the sizes map onto the network (see `hjepa_core.models`):
   one frame and the position determine what an action does; the block's own motion dies out within
   a step or two of friction.
 - `inverse_dynamics` adds a small head that infers a_t from (z_t, z_{t+1}). It is not in the paper:
-  DESIGN.md's science notes report that without an inverse-dynamics term eb_jepa's planning collapses
-  (see `hjepa_core.training.objective`).
+  without an inverse-dynamics term the planning of a peer implementation (eb_jepa) collapses, since
+  nothing forces the latent to keep what the actions change (see `hjepa_core.training.objective`).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""Training configs (paper §III-C, Table VII; DESIGN.md's science notes) and the train stage's spec.
+"""Training configs (paper §III-C, Table VII) and the train stage's spec.
 
 Defaults: AdamW, lr 2e-4 and EMA momentum 0.996 from Table VII (the momentum rises linearly to 1.0
 over training, as in I-JEPA), batch 64 and 3,000 steps (the CPU recipe; Table VII's batch is 128); the loss weights are VICReg's 25 / 25 / 1 (prediction /
-variance / covariance), which the science notes found necessary to keep a small conv encoder from
+variance / covariance), which peer implementations found necessary to keep a small conv encoder from
 collapsing on near-uniform tabletop images. The paper gives no weight decay; 0.05 is I-JEPA's start.
 The inverse-dynamics weight `lambda_idm` (not in the paper) is 1.0; see `hjepa_core.training.objective`.
 """
@@ -83,7 +83,7 @@ class TrainConfig(StrictModel):
     subgoal_token: Literal["hindsight_goal", "stride_target"] = Field(
         "hindsight_goal",
         description="level 1's training sub-goal token: the lifted hindsight goal at g >= t+K (as level 2 "
-        "is trained, DESIGN.md's science notes), or the lifted target latent of t+K itself",
+        "is trained), or the lifted target latent of t+K itself",
     )
     goal_dropout: float = Field(
         0.1, ge=0, lt=1, description="share of samples whose sub-goal token is the null token (trains goal=None)"

@@ -11,7 +11,7 @@ The EMA target copies (`target_encoder`, `target_lifts`) give the prediction tar
 the goal embeddings; the optimizer never updates them (requires_grad is off) and they are left out
 of the parameter count P (`hjepa_core.models.params`).
 
-Sub-goal space (DESIGN.md's choice): level 1's sub-goal token c¹ is a level-2 latent; in planning it
+Sub-goal space (the paper leaves it open; this is the choice made here): level 1's sub-goal token c¹ is a level-2 latent; in planning it
 is the one level 2 proposes for t+K. In training it is a hindsight goal lifted to level 2: the target
 latent of a later observation of the same trajectory, at or beyond t+K (`TrainConfig.subgoal_token`).
 A planner scores a level-1 rollout against the proposal by lifting the predicted z¹ at t+K through
