@@ -12,11 +12,14 @@ plus the block half size). `distance` is the 3-D block-centre-to-`target_pos` di
 distance while the block rests on the table); success is distance < 5 cm by default. The goal
 zone is drawn as a green disc of that radius.
 
-Goal observation: the block resting upright at `target_pos`, and the pusher where a push leaves it,
-behind the block on the line from the block's start to the goal, touching its back face at push
-height (`goal_pusher_pos`). The goal is then a configuration the task can end in, and what the
-scripted pushes of the data end in. (An earlier goal showed the pusher at a rest pose far from the
-block; its energy pulled the pusher home and away from the block: 0 % for every learned planner.)
+Goal observation: the block resting upright at `target_pos` with its start yaw, and the pusher where
+a push leaves it, behind the block on the line from the block's start to the goal, touching its back
+face at push height (`goal_pusher_pos`). The goal is then a configuration the task can end in (a
+straight push translates the block), and what the scripted pushes of the data end in. Two earlier
+goals failed: one showed the pusher at a rest pose far from the block, and its energy pulled the
+pusher home and away from the block (0 % for every learned planner); one showed the block at yaw 0,
+a mismatch no push can remove that weighed, in a state-mode latent, twice what 5 cm of block travel
+weighs (README's results log).
 """
 
 from __future__ import annotations
@@ -50,7 +53,8 @@ class PushEnv(TabletopEnv):
         dt = cfg.control_dt_s
         self._touch_radius = np.sqrt(3.0) * cfg.block_half_size_m + cfg.ee_radius_m + CLEAR_PATH_MARGIN_M
         self._fall_m = 0.5 * float(np.linalg.norm(self.model.opt.gravity)) * dt * dt
-        self._block_start = np.zeros(3)  # the episode's initial block centre (reset sets it)
+        self._block_start = np.zeros(3)  # the episode's initial block centre and orientation (reset sets them)
+        self._block_start_quat = IDENTITY_QUAT.copy()
 
     @property
     def block_rest_z(self) -> float:
@@ -70,12 +74,13 @@ class PushEnv(TabletopEnv):
         quat = np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])
         self._set_block(block, quat, np.zeros(6))
         self._block_start = block.copy()
+        self._block_start_quat = quat
 
     def distance(self) -> float:
         return math.dist(self._block_pos.tolist(), self.target_pos.tolist())
 
     def _pose_goal(self) -> None:
-        self._set_block(self.target_pos, IDENTITY_QUAT, np.zeros(6))
+        self._set_block(self.target_pos, self._block_start_quat, np.zeros(6))
         self._place_ee(self.goal_pusher_pos(), self.cfg.rest_gripper_opening_m)
         self._ee_vel = np.zeros(3)
 

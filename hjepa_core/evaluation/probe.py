@@ -27,7 +27,13 @@ Figures (medians and shares over the probe states):
   the history as observed (moving) or as a still stack of the last frame at zero velocity (how a goal looks);
 - `probe_subgoal_toward_goal` (models with levels >= 2): share of states where level 2's proposed sub-goal
   lies toward the goal: among the candidates' true observations K steps on, the one whose level-2 latent
-  is nearest the proposal ends closer to the goal than the start.
+  is nearest the proposal ends closer to the goal than the start;
+- `probe_subgoal_expert_rank` (models with levels >= 2): how well the proposal agrees with the task's
+  scripted expert from the same state: the share of candidates whose level-2 latent K steps on lies
+  farther from the proposal than the expert's does (1: the proposal is nearer the expert's state than
+  any constant direction; 0.5: no better than a random direction). On Push the right next step often
+  moves the pusher away from the goal (to get behind the block), so `toward_goal` can punish a good
+  proposal; this figure does not.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from scipy.stats import spearmanr
 from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.evaluation import ProbeConfig
 from hjepa_core.configs.planner import PlannerConfig
+from hjepa_core.configs.policy import OUNoiseConfig
 from hjepa_core.configs.seeds import validation_seed
 from hjepa_core.envs import make_env
 from hjepa_core.envs.tabletop import PROPRIO_LAYOUT
@@ -102,6 +109,19 @@ def simulate(env: Any, start: dict, frames: list, actions: np.ndarray, record_at
     return {**run, "distance": env.distance(), "stack": buffer.stack()}
 
 
+def expert_stack(env: Any, start: dict, frames: list, steps: int, rng: np.random.Generator) -> ObservationStack:
+    """The history stack after the task's scripted expert (without noise) acts `steps` steps from `start`."""
+    env.set_sim_state(start)
+    expert = make_policy("scripted", env, rng, noise=OUNoiseConfig(sigma=0.0))
+    expert.reset()
+    buffer = FrameBuffer(len(frames))
+    buffer.frames.extend(frames)
+    for _ in range(steps):
+        obs, _, _, _, _ = env.step(expert.act())
+        buffer.push(obs)
+    return buffer.stack()
+
+
 @torch.inference_mode()
 def encode_stacks(model: Any, stacks: list[ObservationStack], level: int = 1) -> torch.Tensor:
     """Target-encoder latents (how goals are embedded) of observation stacks, lifted to `level`: [N, D]."""
@@ -121,7 +141,7 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
     stride = model.strides[0] if getattr(model, "levels", 1) >= 2 else None
     distance_kind = planner.cfg.objective.distance
     env = make_env(env_cfg)
-    rank, improves, regret, moving, still, toward = [], [], [], [], [], []
+    rank, improves, regret, moving, still, toward, expert_rank = [], [], [], [], [], [], []
     try:
         for i in range(cfg.states):
             seed = validation_seed(cfg.first_state + i)
@@ -156,8 +176,11 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
                 history_z = model.lift(model.encode(buffer.stack().batch(planner.device)), 2)
                 proposal = model.propose_subgoal(history_z, model.lift(goal_z, 2, target=True), level=2)
                 bank = encode_stacks(model, [r["record_stack"] for r in runs], level=2)
-                nearest = int(latent_distance(bank, proposal, distance_kind).argmin())
-                toward.append(float(runs[nearest]["record_distance"] < start_distance))
+                gaps = latent_distance(bank, proposal, distance_kind)
+                toward.append(float(runs[int(gaps.argmin())]["record_distance"] < start_distance))
+                expert = expert_stack(env, start, frames, min(stride, horizon), np.random.default_rng(seed))
+                expert_gap = latent_distance(encode_stacks(model, [expert], level=2), proposal, distance_kind)
+                expert_rank.append(float((gaps > expert_gap).float().mean()))
     finally:
         env.close()
     figures = {
@@ -170,6 +193,7 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
     }
     if toward:
         figures["probe_subgoal_toward_goal"] = float(np.mean(toward))
+        figures["probe_subgoal_expert_rank"] = float(np.mean(expert_rank))
     return figures
 
 

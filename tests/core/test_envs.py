@@ -203,7 +203,11 @@ def test_goal_observation_shows_the_goal_and_leaves_the_episode_alone(task):
     goal_state = state_env.goal_observation()["state"]
     assert "pixels" not in state_env.goal_observation()
     if task == "push":
+        # the block in the goal zone with the yaw it started with: a straight push translates it
         np.testing.assert_allclose(goal_state[STATE_LAYOUT["block_pos"]], before["target_pos"], rtol=1e-6)
+        start_quat = state_env.reset(seed=11)[0]["state"][STATE_LAYOUT["block_quat"]]
+        assert abs(start_quat[0]) < 1.0  # the reset drew a non-zero yaw
+        np.testing.assert_allclose(goal_state[STATE_LAYOUT["block_quat"]], start_quat, rtol=1e-6)
     assert state_env._renderer is None  # nothing was rendered in state mode
 
 

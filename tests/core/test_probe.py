@@ -23,6 +23,14 @@ class ReversedDouble(KinematicDouble):
         return super().rollout(z1, -actions, subgoal)
 
 
+class RetreatingDouble(KinematicDouble):
+    """Its level 2 proposes a sub-goal as far from the goal as the faithful one is toward it."""
+
+    def propose_subgoal(self, z, z_goal, level=2):
+        toward = super().propose_subgoal(z, z_goal, level)
+        return 2 * z - toward
+
+
 class MotionDouble(KinematicDouble):
     """Its latent carries the end-effector velocity (scaled up), the failure the probe was built to show:
     the still goal has zero velocity, so every moving candidate looks far from it."""
@@ -61,7 +69,14 @@ def test_a_faithful_energy_ranks_like_the_outcome_and_its_subgoals_lead_to_the_g
     assert figures["probe_best_regret_m"] < 0.02
     assert figures["probe_static_corr_still"] > 0.9
     assert figures["probe_subgoal_toward_goal"] == 1.0
+    assert figures["probe_subgoal_expert_rank"] > 0.9  # it proposes what the scripted reach does
     assert figures["probe_states"] == PROBE.states
+
+
+def test_a_subgoal_away_from_the_expert_is_caught():
+    figures = probe_model(RetreatingDouble(REACH, frame_stack=1), FLAT, REACH, PROBE)
+    assert figures["probe_subgoal_expert_rank"] < 0.2
+    assert figures["probe_subgoal_toward_goal"] == 0.0
 
 
 def test_a_reversed_energy_is_caught():
