@@ -33,6 +33,7 @@ class FilterError(ValueError):
 @dataclass
 class RunFilters:
     sweep_id: int | None = None
+    sweep_ids: Sequence[int] = ()  # runs of any of these sweeps
     status: RunStatus | None = None
     owner: str | None = None
     spec: Sequence[str] = ()  # "model.preset=nano"
@@ -91,6 +92,8 @@ def run_conditions(session: Session, filters: RunFilters) -> list[sa.ColumnEleme
     conditions: list[sa.ColumnElement[bool]] = []
     if filters.sweep_id is not None:
         conditions.append(Run.sweep_id == filters.sweep_id)
+    if filters.sweep_ids:
+        conditions.append(Run.sweep_id.in_(list(filters.sweep_ids)))
     if filters.status is not None:
         conditions.append(Run.status == filters.status)
     if filters.owner is not None:

@@ -10,9 +10,11 @@ still queued or running, failed or cancelled are left out and counted in `select
 - the target: a metric of the run (its latest value), `success_rate` by default (what the evaluate
   stage stores, `hjepa_core.evaluation.metrics.summarize_episodes`);
 - the factors, by name:
-  `P`  parameters of the trained model: the run's `params` metric when a stage stored one, else
-       counted from its model config (`hjepa_core.models.parameter_count`, the same count);
-  `D`  trajectories trained on: ceil(data.fraction x data.trajectories) (`prefix_count`);
+  `P`  parameters of the trained model, and
+  `D`  trajectories it trained on: the `params` and `trajectories` metrics the train stage reports
+       (`hjepa_core.scaling.FACTOR_METRICS`). Runs stored before the stage reported them fall back
+       to the spec: P counted from the model config (`hjepa_core.models.parameter_count`, the same
+       count), D as the prefix of the collection the fraction keeps (`prefix_count`, as the trainer);
   `L`  hierarchy levels built: model.levels, or 1 under ablations.no_level2;
   `spec.PATH`  a numeric field of the run's spec, e.g. `spec.model.stride`;
   any other name: a metric of the run;
@@ -36,7 +38,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import sqlalchemy as sa
 from pydantic import Field, field_validator, model_validator
@@ -46,7 +48,14 @@ from hjepa_core.configs.base import StrictModel, canonical_json, content_hash
 from hjepa_core.configs.experiment import field_path_error
 from hjepa_core.configs.planner import LEARNED_KINDS
 from hjepa_core.configs.scaling import ScalingFitConfig
-from hjepa_core.scaling import EQ15_FACTORS, EQ15_TRANSFORM, TARGET_TRANSFORMS, FitInputError, fit_scaling_law
+from hjepa_core.scaling import (
+    EQ15_FACTORS,
+    EQ15_TRANSFORM,
+    FACTOR_METRICS,
+    TARGET_TRANSFORMS,
+    FitInputError,
+    fit_scaling_law,
+)
 from hjepa_core.scaling.inputs import MAX_FACTORS
 from service import crud
 from service.db import Database
@@ -56,7 +65,8 @@ from service.states import RunStatus
 
 SUCCESS_METRIC = "success_rate"  # summarize_episodes: share of episodes ending within the threshold
 EPISODES_METRIC = "episodes"  # summarize_episodes: episodes evaluated
-PARAMS_METRIC = "params"  # a stage may store P itself; otherwise it is counted from the spec
+PARAMS_METRIC = FACTOR_METRICS["P"]  # P as the train stage reports it
+TRAJECTORIES_METRIC = FACTOR_METRICS["D"]  # D as the train stage reports it
 SPEC_PREFIX = "spec."
 MODEL_FACTORS = frozenset(EQ15_FACTORS)  # factors that only a learned world model has
 EPISODES_COLUMN = "evaluation episodes"  # the weights column handed to the fitter (not a metric name)
@@ -101,6 +111,8 @@ class RunSelection(StrictModel):
     """Runs picked by their fields, as `GET /runs` filters them; every condition must hold."""
 
     owner: str | None = Field(None, min_length=1, max_length=64, description="the member who submitted the run")
+    sweep_ids: list[Annotated[int, Field(ge=1, le=MAX_ID)]] = Field(
+        default_factory=list, max_length=MAX_FILTERS, description="runs of any of these sweeps")
     spec: list[str] = Field(default_factory=list, max_length=MAX_FILTERS,
                             description="PATH=VALUE on the run's spec, e.g. model.preset=nano")
     metric: list[str] = Field(default_factory=list, max_length=MAX_FILTERS,
@@ -203,7 +215,8 @@ def _planner_kind(spec: dict[str, Any]) -> str | None:
 
 def _conditions(session: Session, request: FitRequest) -> list[sa.ColumnElement[bool]]:
     runs = request.runs or RunSelection()
-    filters = crud.RunFilters(sweep_id=request.sweep_id, owner=runs.owner, spec=runs.spec, metric=runs.metric)
+    filters = crud.RunFilters(sweep_id=request.sweep_id, sweep_ids=runs.sweep_ids, owner=runs.owner, spec=runs.spec,
+                              metric=runs.metric)
     try:
         return crud.run_conditions(session, filters)
     except crud.FilterError as error:
@@ -240,10 +253,11 @@ def factor_value(name: str, run_id: int, spec: dict[str, Any], metrics: dict[str
 
 
 def _factor_value(name: str, run_id: int, spec: dict[str, Any], metrics: dict[str, float], index: int) -> float:
+    # P and D as the train stage reported them; from the spec only for runs stored before it did
     if name == "P":
         return metrics[PARAMS_METRIC] if PARAMS_METRIC in metrics else float(parameters(spec))
     if name == "D":
-        return float(trajectories_used(spec))
+        return metrics[TRAJECTORIES_METRIC] if TRAJECTORIES_METRIC in metrics else float(trajectories_used(spec))
     if name == "L":
         return float(1 if spec["ablations"]["no_level2"] else spec["model"]["levels"])
     if name.startswith(SPEC_PREFIX):
@@ -279,7 +293,7 @@ def _parameter_count(model_json: str, ablations_json: str) -> int:
 
 
 def trajectories_used(spec: dict[str, Any]) -> int:
-    """D: the prefix of the collection the run trained on."""
+    """D from the spec: the prefix of the collection the run's fraction keeps (what the trainer loads)."""
     from hjepa_core.data import prefix_count
 
     return prefix_count(spec["data"]["fraction"], spec["data"]["trajectories"])

@@ -148,13 +148,15 @@ def train_stage(
 
 
 def scale_facts(spec: Any, state: Mapping[str, Any]) -> dict[str, float]:
-    """`params` (P: trainable parameters of the trained model) and `trajectories` (D: those it trained on)."""
+    """`params` (P: trainable parameters of the trained model) and `trajectories` (D: those it trained on),
+    under the names of `hjepa_core.scaling.FACTOR_METRICS`."""
     from hjepa_core.configs.model import ModelConfig
     from hjepa_core.models import parameter_count
+    from hjepa_core.scaling.law import FACTOR_METRICS
 
     config = ModelConfig.model_validate(state["model_config"])
-    return {"params": float(parameter_count(config, spec.ablations)),
-            "trajectories": float(state["dataset"]["trajectories"])}
+    return {FACTOR_METRICS["P"]: float(parameter_count(config, spec.ablations)),
+            FACTOR_METRICS["D"]: float(state["dataset"]["trajectories"])}
 
 
 def evaluate_stage(

@@ -15,13 +15,21 @@ from hjepa_core.configs.scaling import ScalingFitConfig
 from hjepa_core.scaling.analysis import fit_data, fit_scaling_law
 from hjepa_core.scaling.identifiability import param_names
 from hjepa_core.scaling.inputs import FitData, FitInputError, information_weights, prepare_data
-from hjepa_core.scaling.law import EQ15_FACTORS, EQ15_TRANSFORM, TARGET_TRANSFORMS, power_law_sum, transform_target
+from hjepa_core.scaling.law import (
+    EQ15_FACTORS,
+    EQ15_TRANSFORM,
+    FACTOR_METRICS,
+    TARGET_TRANSFORMS,
+    power_law_sum,
+    transform_target,
+)
 from hjepa_core.scaling.plot import plot_fit
 from hjepa_core.scaling.result import Estimate, Prediction, ScalingFit
 
 __all__ = [
     "EQ15_FACTORS",
     "EQ15_TRANSFORM",
+    "FACTOR_METRICS",
     "TARGET_TRANSFORMS",
     "Estimate",
     "FitData",

@@ -14,6 +14,9 @@ import numpy as np
 
 EQ15_FACTORS: tuple[str, ...] = ("P", "D", "L")
 EQ15_TRANSFORM = "1-x"  # the fitted quantity is the failure rate 1 - R
+# The metrics under which a training run reports the model factors it knows (the train stage counts
+# the parameters of the model it built and the trajectories it loaded); fits over stored runs read them.
+FACTOR_METRICS: dict[str, str] = {"P": "params", "D": "trajectories"}
 
 # A target transform maps the stored metric to the fitted y (Eq. 15 fits 1 - success).
 TARGET_TRANSFORMS: dict[str, Callable[[np.ndarray], np.ndarray]] = {

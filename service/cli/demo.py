@@ -10,11 +10,11 @@ database, a local MLflow store and the artifact folder; Ray runs locally. The de
    two and three levels) over HTTP, each under an Idempotency-Key, so running the demo again on the
    same data dir shows the same sweeps instead of repeating them;
 3. shows progress per stage (distinct jobs succeeded of all the demo needs) until every run is done;
-4. prints a results table (success per cell, mean ± σ over seeds), fits the scaling law (Eq. 15)
-   over the runs of the first sweep's task with factors P (trainable parameters of the model the run
-   trained) and D (trajectories it trained on), both as the train stage reports them (`params`,
-   `trajectories`; rows stored before it did fall back to counting from the spec), and L (levels),
-   and prints the command that opens the MLflow UI on the runs.
+4. prints a results table (success per cell, mean ± σ over seeds), asks the service for the fit of
+   the scaling law (Eq. 15, `POST /fits`) over the demo's runs of the first sweep's task with factors
+   P (trainable parameters of the model the run trained), D (trajectories it trained on) and L
+   (levels), and prints the command that opens the MLflow UI on the runs. The table and the fit read
+   P, D and L the same way (`service.fits.factor_value`: as the train stage reported them).
 
 The demo is a list of steps (`STEPS`) run in order over one shared `DemoContext`.
 """
@@ -186,8 +186,9 @@ def show_results(ctx: DemoContext) -> None:
 
 
 def fit_scaling(ctx: DemoContext) -> None:
-    """Eq. 15 over the first sweep's task: y = 1 - success, factors P, D, L; information weights from the episodes."""
-    from hjepa_core.scaling import FitInputError, fit_scaling_law
+    """Eq. 15 over the demo's runs of the first sweep's task, fitted by the service (`POST /fits`, stored
+    and logged to MLflow like any fit): y = 1 - success, factors P, D, L, weights from the episodes."""
+    from service.client import ApiError, format_detail
 
     task = ctx.sweeps[0].spec.base.task  # the fit is over one task's runs
     rows = [r for r in ctx.rows if r.task == task and r.success is not None]
@@ -195,14 +196,14 @@ def fit_scaling(ctx: DemoContext) -> None:
     if rows and len({r.success for r in rows}) == 1:  # the fitter would fit numerical noise
         print(f"  no fit: success is {rows[0].success:.2f} in every run, so there is nothing for Eq. 15 to explain")
         return
-    table = {"success": [r.success for r in rows], "episodes": [r.episodes for r in rows],
-             **{factor: [getattr(r, factor) for r in rows] for factor in FIT_FACTORS}}
+    request = {"name": "hjepa demo", "factors": list(FIT_FACTORS),
+               "runs": {"sweep_ids": ctx.sweep_ids, "spec": [f"task={task}"]}}
     try:
-        fit = fit_scaling_law(table, target="success", factors=FIT_FACTORS, episodes="episodes")
-    except FitInputError as error:
-        print(f"  no fit: {error}")
+        stored = ctx.client.create_fit(request)
+    except ApiError as error:
+        print(f"  no fit: {format_detail(error.detail)}")
         return
-    print(format_exponents(fit.to_dict()))
+    print(format_exponents(stored["fit"]))
 
 
 def format_exponents(fit: dict[str, Any]) -> str:
@@ -322,39 +323,27 @@ def runs_live(db, sweep_ids: list[int]) -> int:
 
 
 def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
-    """Every run of the demo with its evaluation's success and the scaling factors of its model."""
+    """Every run of the demo with its evaluation's success and the scaling factors of its model, read
+    from the run's stored metrics as the fits read them (`service.fits.factor_value`)."""
     import sqlalchemy as sa
 
-    from hjepa_core.configs.experiment import ExperimentSpec
-    from hjepa_core.data.dataset import prefix_count
-    from hjepa_core.models import parameter_count
-    from service.models import ExperimentSpecRecord, Job, Run, RunJob
-    from service.states import Stage
+    from service import crud, fits
+    from service.models import ExperimentSpecRecord, Run
 
     names = {s.sweep_id: s.spec.name for s in sweeps}
-    rows = []
-    params_of: dict[str, int] = {}
     with db.read() as session:
         runs = session.execute(sa.select(Run, ExperimentSpecRecord.spec)
                                .join(ExperimentSpecRecord, ExperimentSpecRecord.spec_hash == Run.spec_hash)
                                .where(Run.sweep_id.in_(list(names))).order_by(Run.sweep_id, Run.cell)).all()
-        results = {stage: dict(session.execute(sa.select(RunJob.run_id, Job.result).join(Job, Job.id == RunJob.job_id)
-                                               .where(RunJob.run_id.in_([r.id for r, _ in runs]),
-                                                      RunJob.stage == stage)).all())
-                   for stage in (Stage.train, Stage.evaluate)}
-    for run, spec_json in runs:
-        spec = ExperimentSpec.model_validate(spec_json)
-        trained = (results[Stage.train].get(run.id) or {}).get("metrics", {})  # P and D as the train stage reports them
-        key = spec.model.model_dump_json() + spec.ablations.model_dump_json()
-        if "params" not in trained and key not in params_of:  # a run trained before the stage reported P
-            params_of[key] = parameter_count(spec.model, spec.ablations)
-        metrics = (results[Stage.evaluate].get(run.id) or {}).get("metrics", {})
+        metrics_of = crud.latest_metrics(session, [run.id for run, _ in runs])
+    rows = []
+    for run, spec in runs:
+        metrics = metrics_of.get(run.id, {})
+        P, D, L = (int(fits.factor_value(name, run.id, spec, metrics)) for name in FIT_FACTORS)
         rows.append(RunRow(
             sweep=names[run.sweep_id], cell=run.cell, params=run.params, seed=run.seed, status=str(run.status),
-            task=spec.task, success=metrics.get("success_rate"), episodes=metrics.get("episodes"),
-            P=int(trained.get("params", params_of.get(key, 0))),
-            D=int(trained.get("trajectories", prefix_count(spec.data.fraction, spec.data.trajectories))),
-            L=spec.ablations.levels(spec.model)))
+            task=spec["task"], success=metrics.get(fits.SUCCESS_METRIC), episodes=metrics.get(fits.EPISODES_METRIC),
+            P=P, D=D, L=L))
     return rows
 
 

@@ -173,6 +173,19 @@ def test_a_run_filter_fits_the_matching_finished_runs_only(client, members, db, 
     assert by_path.json()["table"]["spec.model.levels"][:3] == [1.0, 1.0, 1.0]
 
 
+def test_a_run_filter_can_span_several_sweeps(client, members, db, law_sweep):
+    alice = members["alice"]
+    first, first_runs = store_law_sweep(db, alice.user, law_sweep, seed=1)
+    second, second_runs = store_law_sweep(db, alice.user, law_sweep, seed=2)
+    level1 = {"spec": ["model.levels=1"]}
+    one = post_fit(client, alice, runs={**level1, "sweep_ids": [second]}, factors=["P", "D"])
+    both = post_fit(client, alice, runs={**level1, "sweep_ids": [first, second]}, factors=["P", "D"])
+    assert one.status_code == both.status_code == 201, (one.text, both.text)
+    level1_index = [i for i, run in enumerate(law_sweep[0].runs) if run.params["model.levels"] == 1]
+    assert one.json()["run_ids"] == [second_runs[i] for i in level1_index]
+    assert both.json()["run_ids"] == [first_runs[i] for i in level1_index] + [second_runs[i] for i in level1_index]
+
+
 def test_bad_requests_name_the_problem_and_write_nothing(client, members, db, law_sweep):
     alice = members["alice"]
     before = row_counts(db)["fits"]
@@ -267,6 +280,7 @@ def test_factor_values_come_from_metrics_first_then_the_spec():
     assert fits.factor_value("P", 1, spec, {"params": 1234.0}) == 1234.0  # a stage that stored P wins
     assert fits.factor_value("P", 1, spec, {}) == parameter_count(ModelConfig(preset="nano"),
                                                                   AblationConfig(no_level2=True))
-    assert fits.factor_value("D", 1, spec, {}) == 3.0  # the first ceil(0.3 x 10) trajectories
+    assert fits.factor_value("D", 1, spec, {"trajectories": 2.0}) == 2.0  # the train stage's D wins
+    assert fits.factor_value("D", 1, spec, {}) == 3.0  # a row stored before: the first 0.3 x 10 trajectories
     assert fits.factor_value("L", 1, spec, {}) == 1.0  # no_level2 builds one level
     assert fits.episodes(spec, {}) == 30.0 and fits.episodes(spec, {"episodes": 50.0}) == 50.0
