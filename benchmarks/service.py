@@ -137,7 +137,7 @@ class ByHandTracking:
 
     def __init__(self, specs: list[dict[str, Any]], tracking_uri: str, label: str):
         from hjepa_core.configs.experiment import SweepSpec
-        from service.scheduler import run_name
+        from service.run_tracking import run_name
         from service.sweeps import plan_sweep
 
         self.tracking_uri = tracking_uri

@@ -11,18 +11,25 @@ Tables are created only by the Alembic migrations (`upgrade(url)`), never by `cr
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TypeVar
 
 import sqlalchemy as sa
 from sqlalchemy import event
 from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 WRITE_OPTION = "hjepa_write"  # execution option that marks a connection as a writer
 POOL_SIZE = 10
+TRANSIENT_PGCODES = {"40P01", "40001"}  # deadlock detected, serialization failure: safe to retry
+TRANSIENT_RETRIES = 3
+
+T = TypeVar("T")
 
 
 def is_sqlite(url: str) -> bool:
@@ -79,8 +86,25 @@ class Database:
         with self._read() as session:
             yield session
 
+    def transact(self, work: Callable[[Session], T]) -> T:
+        """Run `work` in a write transaction, retried if PostgreSQL aborted it as a deadlock victim
+        (rare: the job system takes locks jobs first, then runs, each in id order)."""
+        for attempt in range(TRANSIENT_RETRIES):
+            try:
+                with self.write() as session:
+                    return work(session)
+            except OperationalError as error:
+                if not _is_transient(error) or attempt == TRANSIENT_RETRIES - 1:
+                    raise
+                time.sleep(0.01 * 2**attempt)
+        raise AssertionError("unreachable")
+
     def dispose(self) -> None:
         self.engine.dispose()
+
+
+def _is_transient(error: OperationalError) -> bool:
+    return getattr(error.orig, "sqlstate", None) in TRANSIENT_PGCODES
 
 
 # Indexes Alembic's autogenerate cannot compare on SQLite: SQLite does not report an index's

@@ -1,4 +1,5 @@
-"""The durable job queue that a scheduler drives in-process (issue 6's Ray scheduler).
+"""The durable job queue that a scheduler drives in-process (`service.scheduler`): every SQL
+statement of the job system's loop runs behind its methods (run bookkeeping: `service.run_records`).
 
     queue = JobQueue(db, settings)
     for job in queue.claim("worker-1", n=4, resources={"num_cpus": 8, "num_gpus": 1}):
@@ -18,27 +19,24 @@ fewest leased/running jobs first, then priority (higher first), then age.
 from __future__ import annotations
 
 import heapq
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
 import sqlalchemy as sa
-from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from service import graph
 from service import queue_sql as sql
 from service.db import Database
-from service.models import Job, Run, utcnow
+from service.models import Job, utcnow
 from service.queue_sql import RESOURCE_FIELDS
+from service.run_records import record_metrics
 from service.settings import Settings
-from service.states import JOB_ACTIVE, JobStatus, Stage
+from service.states import JOB_ACTIVE, JOB_LIVE, JobStatus, Stage
 
 LOG_TAIL_CHARS = 20_000  # the job's stored log tail keeps only the last this many characters
-TRANSIENT_PGCODES = {"40P01", "40001"}  # deadlock detected, serialization failure: safe to retry
-TRANSIENT_RETRIES = 3
 
 
 @dataclass(frozen=True)
@@ -107,10 +105,6 @@ def _fits(job: Any, left: Mapping[str, float]) -> bool:
     return all(getattr(job, name) <= left[name] for name in RESOURCE_FIELDS if name in left)
 
 
-def _is_transient(error: OperationalError) -> bool:
-    return getattr(error.orig, "sqlstate", None) in TRANSIENT_PGCODES
-
-
 class JobQueue:
     """Worker-facing queue operations; each call is one write transaction."""
 
@@ -121,17 +115,12 @@ class JobQueue:
 
     # -- plumbing -------------------------------------------------------------------------------
     def _run(self, work: Callable[[Session], Any]) -> Any:
-        """Run `work` in a write transaction, retried if PostgreSQL aborted it as a deadlock
-        victim (rare: locks are taken jobs first, then runs, each in id order)."""
-        for attempt in range(TRANSIENT_RETRIES):
-            try:
-                with self.db.write() as session:
-                    return work(session)
-            except OperationalError as error:
-                if not _is_transient(error) or attempt == TRANSIENT_RETRIES - 1:
-                    raise
-                time.sleep(0.01 * 2**attempt)
-        raise AssertionError("unreachable")
+        return self.db.transact(work)
+
+    def has_live_jobs(self) -> bool:
+        """Whether any job may still run (blocked, queued, leased or running)."""
+        with self.db.read() as session:
+            return bool(session.scalar(sa.select(sa.exists().where(Job.status.in_(JOB_LIVE)))))
 
     # -- claiming -------------------------------------------------------------------------------
     def claim(self, worker_id: str, n: int = 1, lease_s: float | None = None,
@@ -304,24 +293,3 @@ class JobQueue:
                                      retryable=True, now=now, backoff=False)
             return [job.id for job in expired]
         return self._run(work)
-
-    # -- bookkeeping the scheduler does for runs -----------------------------------------------
-    def record_metrics(self, run_ids: Sequence[int], metrics: Mapping[str, float], step: int = 0) -> None:
-        self._run(lambda session: record_metrics(session, run_ids, metrics, step))
-
-    def set_mlflow_run_id(self, run_id: int, mlflow_run_id: str) -> None:
-        self._run(lambda session: session.execute(sa.update(Run).where(Run.id == run_id)
-                                                  .values(mlflow_run_id=mlflow_run_id)))
-
-
-def record_metrics(session: Session, run_ids: Sequence[int], metrics: Mapping[str, float], step: int = 0) -> None:
-    """Upsert metric values (one per run, key and step); non-numeric values are an error."""
-    rows = []
-    now = utcnow()
-    for key, value in metrics.items():
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"metrics.{key}: expected a number, got {type(value).__name__}")
-        rows += [{"run_id": r, "key": key, "step": step, "value": float(value), "created_at": now} for r in run_ids]
-    if not rows:
-        return
-    session.connection().execute(sql.upsert_metrics(session.get_bind().dialect.name), rows)

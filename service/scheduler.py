@@ -8,10 +8,10 @@
 Each turn of the loop:
 1. `requeue_expired()`: jobs of schedulers that stopped heartbeating go back to the queue.
 2. Claim ready jobs up to the Ray cluster's free capacity (CPU, GPU, memory: the job's resources).
-3. Make sure every run a claimed job serves has its MLflow run (`start_tracked_run`, id stored with
-   `set_mlflow_run_id`; idempotent, so a restart finds the run instead of duplicating it). This
-   happens in a small thread pool, so a slow or unreachable MLflow never stalls the loop.
-4. Dispatch the job as Ray tasks with `ray_options(resources)`: a collection fans out over its
+3. Make sure every run a claimed job serves has its MLflow run (`service.run_tracking.RunTracking`,
+   in a small thread pool, so a slow or unreachable MLflow never stalls the loop).
+4. Dispatch the job as Ray tasks with `ray_options(resources)` (`workers.tasks.RAY_RESOURCES` maps
+   a job's resources to Ray, for the tasks and for the cluster's capacity): a collection fans out over its
    shards (at once: they log nothing to MLflow), then one finalize task; training and evaluation
    are one task each, dispatched once the runs' MLflow runs exist.
 5. Record outcomes: `complete` (stores the result, the artifacts and the metrics in SQL for every
@@ -26,6 +26,10 @@ queue's leases make each job theirs alone. Restarts: a scheduler started with th
 one that died re-adopts the jobs still leased to it and dispatches them again (stages are
 idempotent: finished outputs are returned as they are, training resumes from its last checkpoint);
 under any other id, those jobs return to the queue when their leases expire.
+
+The loop runs no SQL of its own: it calls the queue (`service.queue.JobQueue`) and, through
+`RunTracking`, the run records (`service.run_records`); a test of the import graph keeps it so.
+Its settings are `service.settings.SchedulerConfig`.
 
 MLflow outages: a run whose MLflow run cannot be created is dispatched untracked (its metrics
 still reach SQL through the job's result); creation is retried by the run's next stage, and after
@@ -42,26 +46,23 @@ import threading
 import time
 import uuid
 from collections import defaultdict
-from collections.abc import Collection
 from concurrent import futures
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
 import ray
-import sqlalchemy as sa
-from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.db import Database
-from service.models import ExperimentSpecRecord, Job, Run, Sweep, User
 from service.queue import RESOURCE_FIELDS, ArtifactRecord, ClaimedJob, JobQueue
-from service.settings import Settings
-from service.states import JOB_LIVE, RUN_FINAL, RunStatus, Stage
+from service.run_records import RunRecords
+from service.run_tracking import RunTracking
+from service.settings import SchedulerConfig, Settings
+from service.states import Stage
 from workers.ray_runtime import init_ray
 from workers.tasks import (
-    MIB,
+    RAY_RESOURCES,
     ray_options,
     run_collect_shard,
     run_evaluate,
@@ -69,8 +70,7 @@ from workers.tasks import (
     run_train,
     shard_count,
 )
-from workers.tracking import fail_fast_http, finish_run, start_tracked_run
-from workers.uris import SQLITE_PREFIX, absolute_uri
+from workers.uris import absolute_uri
 
 log = logging.getLogger("hjepa.scheduler")
 
@@ -79,29 +79,7 @@ MIN_HEARTBEAT_S = 0.5
 RESOURCE_EPSILON = 1e-6  # float slack when comparing free resources with a job's request
 PREPARING_WAIT_S = 0.05  # how long one turn waits for a job's MLflow runs before looking at Ray again
 CLUSTER_REFRESH_S = 10.0  # how often the cluster's total resources are read again (nodes join and leave)
-# (queue resource field, Ray resource name, Ray units per queue unit)
-RAY_RESOURCES = (("num_cpus", "CPU", 1), ("num_gpus", "GPU", 1), ("memory_mb", "memory", MIB))
 LOG_TAIL_ERROR_CHARS = 4_000  # of a failure's remote traceback, kept in the job's log tail
-
-
-class SchedulerConfig(BaseSettings):
-    """Scheduler settings: environment variables prefixed `HJEPA_SCHEDULER_` (or `.env`)."""
-
-    model_config = SettingsConfigDict(env_prefix="HJEPA_SCHEDULER_", env_file=".env", extra="ignore")
-
-    enabled: bool = Field(True, description="`hjepa serve` runs a scheduler beside the API (false: API only)")
-    worker_id: str = Field("", max_length=128,
-                           description="the lease holder's name; give a restarted scheduler the same one to "
-                                       "re-adopt its jobs at once. Default: unique per process")
-    poll_seconds: float = Field(0.5, gt=0, description="how often an idle scheduler looks for new jobs")
-    max_claim: int = Field(16, ge=1, description="most jobs claimed in one turn")
-    claim_ahead: float = Field(1.0, ge=0, le=10,
-                               description="claim up to this much of the cluster's capacity beyond it, so Ray has "
-                                           "the next tasks queued when running ones finish (0: exactly the capacity)")
-    mlflow_retry_seconds: float = Field(30.0, ge=0, description="after an MLflow failure, leave it alone this long")
-    tracking_threads: int = Field(4, ge=1, description="threads that create and end MLflow runs on an MLflow server "
-                                                       "(a local SQLite store always gets one)")
-    requeue_every_seconds: float = Field(1.0, gt=0, description="how often expired leases are returned to the queue")
 
 
 def default_worker_id() -> str:
@@ -115,135 +93,6 @@ def failure(error: BaseException) -> tuple[str, bool]:
     cause = getattr(error, "cause", None)  # a Ray task error is usually an instance of its cause too
     retryable = not (isinstance(error, ValueError) or isinstance(cause, ValueError))
     return f"{type(error).__name__}: {error}"[-LOG_TAIL_ERROR_CHARS:], retryable
-
-
-# ---------------------------------------------------------------------------------------------
-# MLflow runs of run rows
-
-
-class RunTracking:
-    """Creates the MLflow run of each run row once and ends it when the run is final, in a thread
-    pool. Never raises: while MLflow is unreachable, stages run untracked (see the module docstring)."""
-
-    def __init__(self, db: Database, queue: JobQueue, tracking_uri: str, config: SchedulerConfig):
-        fail_fast_http()  # fail in seconds, not MLflow's minutes of retries
-        self.db = db
-        self.queue = queue
-        self.tracking_uri = tracking_uri
-        self.retry_s = config.mlflow_retry_seconds
-        # A SQLite store takes one writer at a time: more threads only contend for its lock (measured
-        # here, 4 threads spent 53 ms of CPU per run created against 28 ms for one). A server gets the pool.
-        threads = 1 if tracking_uri.startswith(SQLITE_PREFIX) else config.tracking_threads
-        self.pool = ThreadPoolExecutor(threads, thread_name_prefix="hjepa-tracking")
-        self.known: dict[int, str] = {}  # run row id -> MLflow run id
-        self.unfinished: set[int] = set()  # final runs whose MLflow run has not been ended yet
-        self.down_until = 0.0
-        self.last_error: str | None = None
-        self._lock = threading.Lock()
-        self._run_locks: dict[int, threading.Lock] = {}
-
-    def prepare(self, run_ids: Collection[int]) -> Future:
-        """A future of the `TrackingTarget` (as a dict) of the runs that have an MLflow run, or None.
-        Runs this process already knows resolve at once: a chain's next stage must not queue behind
-        MLflow runs being created for other jobs in the (single-threaded, for SQLite) pool."""
-        with self._lock:
-            known = all(run_id in self.known for run_id in run_ids)
-        if not known:
-            return self.pool.submit(self._prepare, list(run_ids))
-        future: Future = Future()
-        future.set_result(self._prepare(list(run_ids)))
-        return future
-
-    def _prepare(self, run_ids: list[int]) -> dict[str, Any] | None:
-        mlflow_ids = [run_id for run_id in (self._ensure(r) for r in run_ids) if run_id]
-        return {"tracking_uri": self.tracking_uri, "run_ids": mlflow_ids} if mlflow_ids else None
-
-    def _ensure(self, run_id: int) -> str | None:
-        with self._lock:
-            if run_id in self.known:
-                return self.known[run_id]
-            run_lock = self._run_locks.setdefault(run_id, threading.Lock())
-        with run_lock:  # one creator per run in this process (MLflow finds it by tag across processes)
-            if run_id in self.known:
-                return self.known[run_id]
-            with self.db.read() as session:
-                row = session.execute(
-                    sa.select(Run, ExperimentSpecRecord.spec, Sweep.name, User.name)
-                    .join(ExperimentSpecRecord, ExperimentSpecRecord.spec_hash == Run.spec_hash)
-                    .join(Sweep, Sweep.id == Run.sweep_id).join(User, User.id == Run.owner_id)
-                    .where(Run.id == run_id)).one_or_none()
-            if row is None:
-                return None  # deleted with its sweep
-            run, spec, sweep_name, owner = row
-            if run.mlflow_run_id is None:
-                if not self._available():
-                    return None
-                try:
-                    mlflow_id = start_tracked_run(
-                        self.tracking_uri, run.sweep_id, str(run.id), {**spec, "seed": run.seed},
-                        tags={"owner": owner, "spec_hash": run.spec_hash, "seed": run.seed},
-                        run_name=run_name(sweep_name, run.cell, run.params, run.seed))
-                    self.queue.set_mlflow_run_id(run.id, mlflow_id)
-                except Exception as error:  # unreachable server, locked store: the stage runs untracked
-                    self._down(error)
-                    return None
-                run.mlflow_run_id = mlflow_id
-            with self._lock:
-                self.known[run_id] = run.mlflow_run_id
-            return run.mlflow_run_id
-
-    def finish(self, run_ids: Collection[int]) -> None:
-        """End the MLflow runs of those of `run_ids` that reached a final state (in the pool)."""
-        with self._lock:
-            self.unfinished |= set(run_ids)
-        self.pool.submit(self._finish_pending)
-
-    def retry_pending(self) -> None:
-        if self.unfinished and self._available():
-            self.pool.submit(self._finish_pending)
-
-    def _finish_pending(self) -> None:
-        with self._lock:
-            pending, self.unfinished = self.unfinished, set()
-        if not pending:
-            return
-        with self.db.read() as session:
-            rows = session.execute(sa.select(Run.id, Run.status, Run.mlflow_run_id)
-                                   .where(Run.id.in_(sorted(pending)))).all()
-        retry = set()
-        for run_id, status, mlflow_id in rows:
-            if status not in RUN_FINAL or mlflow_id is None:
-                continue  # live again, or never tracked
-            if not self._available():
-                retry.add(run_id)
-                continue
-            try:
-                finish_run(self.tracking_uri, mlflow_id, succeeded=status == RunStatus.succeeded)
-            except Exception as error:
-                self._down(error)
-                retry.add(run_id)
-        with self._lock:
-            self.unfinished |= retry
-
-    def _available(self) -> bool:
-        return time.monotonic() >= self.down_until
-
-    def _down(self, error: Exception) -> None:
-        self.last_error = f"{type(error).__name__}: {error}"[:500]
-        self.down_until = time.monotonic() + self.retry_s
-        log.warning("MLflow unavailable (%s); stages run untracked for %.0f s", self.last_error, self.retry_s)
-
-    def close(self) -> None:
-        """Stop the pool (MLflow runs not yet created are left to the next scheduler), then end
-        the MLflow runs of runs that finished meanwhile."""
-        self.pool.shutdown(wait=True, cancel_futures=True)
-        self._finish_pending()
-
-
-def run_name(sweep_name: str, cell: int, params: dict[str, Any], seed: int) -> str:
-    """The MLflow run's name: the sweep, the cell's grid values (last path part) and the seed."""
-    values = " ".join(f"{path.rsplit('.', 1)[-1]}={value}" for path, value in params.items())
-    return f"{sweep_name} #{cell} {values} seed={seed}".replace("  ", " ")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -309,7 +158,7 @@ class Scheduler:
         self.db = db or self.db or Database(self.settings.database_url)
         self.queue = JobQueue(self.db, self.settings)
         self.store_uri = absolute_uri(self.settings.artifact_root)
-        self.tracking = RunTracking(self.db, self.queue, absolute_uri(self.settings.mlflow_tracking_uri), self.config)
+        self.tracking = RunTracking(RunRecords(self.db), absolute_uri(self.settings.mlflow_tracking_uri), self.config)
         init_ray(self.settings.ray_address)
         self._stop.clear()
         self._ready = True
@@ -369,8 +218,7 @@ class Scheduler:
         with self._lock:
             if self._flights:
                 return False
-        with self.db.read() as session:
-            return not session.scalar(sa.select(sa.exists().where(Job.status.in_(JOB_LIVE))))
+        return not self.queue.has_live_jobs()
 
     # -- the loop -------------------------------------------------------------------------------
     def _loop(self) -> None:
@@ -441,8 +289,8 @@ class Scheduler:
         with self._lock:
             held = {name: sum(f.job.resources.get(name, 0) for f in self._flights.values()) for name in RESOURCE_FIELDS}
         free = {}
-        for name, ray_name, scale in RAY_RESOURCES:
-            capacity = total.get(ray_name, 0) / scale
+        for name, resource in RAY_RESOURCES.items():
+            capacity = total.get(resource.cluster, 0) / resource.scale
             room = capacity * (1 + self.config.claim_ahead) - held[name]
             free[name] = max(0.0, min(capacity, room) + RESOURCE_EPSILON)
         return free

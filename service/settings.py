@@ -59,3 +59,23 @@ class Settings(BaseSettings):
         if root.startswith("file://"):
             return Path(root.removeprefix("file://"))
         return None if "://" in root else Path(root)
+
+
+class SchedulerConfig(BaseSettings):
+    """Scheduler settings: environment variables prefixed `HJEPA_SCHEDULER_` (or `.env`)."""
+
+    model_config = SettingsConfigDict(env_prefix="HJEPA_SCHEDULER_", env_file=".env", extra="ignore")
+
+    enabled: bool = Field(True, description="`hjepa serve` runs a scheduler beside the API (false: API only)")
+    worker_id: str = Field("", max_length=128,
+                           description="the lease holder's name; give a restarted scheduler the same one to "
+                                       "re-adopt its jobs at once. Default: unique per process")
+    poll_seconds: float = Field(0.5, gt=0, description="how often an idle scheduler looks for new jobs")
+    max_claim: int = Field(16, ge=1, description="most jobs claimed in one turn")
+    claim_ahead: float = Field(1.0, ge=0, le=10,
+                               description="claim up to this much of the cluster's capacity beyond it, so Ray has "
+                                           "the next tasks queued when running ones finish (0: exactly the capacity)")
+    mlflow_retry_seconds: float = Field(30.0, ge=0, description="after an MLflow failure, leave it alone this long")
+    tracking_threads: int = Field(4, ge=1, description="threads that create and end MLflow runs on an MLflow server "
+                                                       "(a local SQLite store always gets one)")
+    requeue_every_seconds: float = Field(1.0, gt=0, description="how often expired leases are returned to the queue")

@@ -24,7 +24,7 @@ from hjepa_core.configs.experiment import STAGES, StageSpec, SweepSpec
 from service import graph
 from service.db import Database
 from service.models import ExperimentSpecRecord, Job, Run, RunJob, Sweep, User, job_dependencies, utcnow
-from service.queue import record_metrics
+from service.run_records import record_metrics
 from service.settings import Settings
 from service.states import RUN_LIVE, JobStatus, run_status
 

@@ -36,3 +36,30 @@ def test_layering_check_detects_a_violation(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("import ray\nfrom service.api import app\n")
     assert imported_roots(bad) >= {"ray", "service"}
+
+
+# The scheduler's side of the job system drives the queue and the run records through their methods:
+# it builds no SQL and touches no table (procrastinate's split: the worker loop never runs SQL).
+JOB_LOOP = ("service/scheduler.py", "service/run_tracking.py")
+SQL_MODULES = {"sqlalchemy", "service.models", "service.queue_sql", "service.graph"}
+
+
+def sql_imports(path: pathlib.Path) -> set[str]:
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        found |= {name for name in names if any(name == m or name.startswith(m + ".") for m in SQL_MODULES)}
+    return found
+
+
+@pytest.mark.parametrize("module", JOB_LOOP)
+def test_the_scheduler_runs_no_sql_of_its_own(module):
+    assert sql_imports(ROOT / module) == set(), f"{module} reaches into the tables"
+
+
+def test_the_sql_check_detects_a_table_import(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("import sqlalchemy as sa\nfrom service.models import Job\nfrom service import queue\n")
+    assert sql_imports(bad) == {"sqlalchemy", "service.models", "service.models.Job"}

@@ -25,6 +25,7 @@ import functools
 import json
 import os
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from numbers import Real
 from pathlib import Path
 from typing import Any
@@ -216,12 +217,32 @@ run_train = _ray_task(train_stage)
 run_evaluate = _ray_task(evaluate_stage)
 
 
+@dataclass(frozen=True)
+class RayResource:
+    """One resource field of a job (`hjepa_core.configs.experiment.Resources`) in Ray's terms."""
+
+    option: str  # the task option that asks for it
+    cluster: str  # its name in `ray.cluster_resources()`
+    scale: int = 1  # Ray units per unit of the field
+    default: float = 0  # what a job that does not name the field asks for
+    always: bool = True  # passed even when 0: a task that names no CPUs gets one from Ray
+
+
+# The one map from a job's resource fields to Ray: the task options here, the scheduler's capacity.
+RAY_RESOURCES: dict[str, RayResource] = {
+    "num_cpus": RayResource("num_cpus", "CPU", default=1),
+    "num_gpus": RayResource("num_gpus", "GPU"),
+    "memory_mb": RayResource("memory", "memory", scale=MIB, always=False),  # 0: no reservation
+}
+
+
 def ray_options(resources: Mapping[str, float]) -> dict[str, Any]:
     """`.options(...)` for a job's resources ({num_cpus, num_gpus, memory_mb}, as in StageSpec)."""
-    options: dict[str, Any] = {"num_cpus": float(resources.get("num_cpus", 1)),
-                               "num_gpus": float(resources.get("num_gpus", 0))}
-    if resources.get("memory_mb"):
-        options["memory"] = int(resources["memory_mb"]) * MIB
+    options: dict[str, Any] = {}
+    for name, resource in RAY_RESOURCES.items():
+        value = resources.get(name, resource.default)
+        if value or resource.always:
+            options[resource.option] = int(value) * resource.scale if resource.scale > 1 else float(value)
     return options
 
 

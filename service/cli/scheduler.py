@@ -6,7 +6,7 @@ Several may run at once against one database (the queue's leases keep every job 
 them). Give a scheduler a stable `--worker-id` and a restart re-adopts the jobs it held;
 otherwise they return to the queue when their leases expire. Settings: HJEPA_DATABASE_URL,
 HJEPA_RAY_ADDRESS, HJEPA_MLFLOW_TRACKING_URI, HJEPA_ARTIFACT_ROOT, HJEPA_SCHEDULER_* (see
-`service.scheduler.SchedulerConfig`).
+`service.settings.SchedulerConfig`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from service.db import Database, upgrade
-    from service.scheduler import Scheduler, SchedulerConfig
+    from service.scheduler import Scheduler
+    from service.settings import SchedulerConfig
 
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings = Settings()

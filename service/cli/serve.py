@@ -18,7 +18,8 @@ def background_services(settings: Settings) -> list:
     """What runs beside the API: the Ray scheduler (`service.scheduler.Scheduler`, a
     `service.api.main.BackgroundService`), unless HJEPA_SCHEDULER_ENABLED=false (an API-only
     replica; schedulers then run as `hjepa scheduler`)."""
-    from service.scheduler import Scheduler, SchedulerConfig
+    from service.scheduler import Scheduler
+    from service.settings import SchedulerConfig
 
     config = SchedulerConfig()
     return [Scheduler(settings=settings, config=config)] if config.enabled else []

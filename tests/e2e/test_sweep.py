@@ -13,7 +13,8 @@ from fastapi.testclient import TestClient
 
 from service.api.main import create_app
 from service.models import Artifact
-from service.scheduler import Scheduler, SchedulerConfig
+from service.scheduler import Scheduler
+from service.settings import SchedulerConfig
 from service.states import JobStatus, RunStatus, Stage
 from tests.e2e.specs import sweep_yaml
 from workers.artifacts import open_store

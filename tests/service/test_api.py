@@ -6,6 +6,7 @@ import hashlib
 import json
 
 from service.queue import ArtifactRecord, JobQueue
+from service.run_records import RunRecords
 from tests.service.helpers import YAML, row_counts, sweep_yaml
 
 
@@ -111,10 +112,10 @@ def test_run_filters_metrics_and_pagination(client, members, app, settings):
     alice = members["alice"]
     created = post_sweep(client, alice, sweep_yaml(grid="{model.preset: [nano, micro], data.fraction: [0.5, 1.0]}",
                                                    seeds="[0, 1, 2]")).json()
-    queue = JobQueue(app.state.db, settings)
+    runs = RunRecords(app.state.db)
     run_ids = created["run_ids"]
-    queue.record_metrics(run_ids[:6], {"success_rate": 0.25})
-    queue.record_metrics(run_ids[:3], {"success_rate": 0.75}, step=1)  # the latest value counts
+    runs.record_metrics(run_ids[:6], {"success_rate": 0.25})
+    runs.record_metrics(run_ids[:3], {"success_rate": 0.75}, step=1)  # the latest value counts
     get = lambda **params: client.get("/runs", headers=alice.headers, params=params).json()  # noqa: E731
 
     assert get(sweep_id=created["sweep_id"])["total"] == 12

@@ -12,7 +12,7 @@ from hjepa_core.configs.experiment import SweepSpec
 from hjepa_core.data import prefix_count
 from service.cli.demo import DemoSweep, run_rows
 from service.models import Run
-from service.queue import record_metrics
+from service.run_records import record_metrics
 from service.states import RunStatus
 from service.sweeps import plan_sweep
 from tests.service.helpers import make_user, submit

@@ -23,7 +23,7 @@ from service import fits
 from service.cli import build_parser
 from service.client import Client
 from service.models import Fit, Run
-from service.queue import record_metrics
+from service.run_records import record_metrics
 from service.settings import Settings
 from service.states import RunStatus
 from service.sweeps import plan_sweep

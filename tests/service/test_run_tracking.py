@@ -4,14 +4,20 @@ from __future__ import annotations
 
 import threading
 
-from service.queue import JobQueue
-from service.scheduler import RunTracking, SchedulerConfig
-from service.settings import Settings
+import sqlalchemy as sa
+
+from hjepa_core.configs.experiment import StageSpec
+from service.models import Run
+from service.run_records import RunRecords
+from service.run_tracking import RunTracking
+from service.settings import SchedulerConfig
+from service.states import RunStatus
+from tests.service.helpers import make_user, plan, submit
 
 
 def test_known_runs_resolve_at_once_while_the_pool_is_busy(db, tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    tracking = RunTracking(db, JobQueue(db, Settings()), uri, SchedulerConfig(_env_file=None))
+    tracking = RunTracking(RunRecords(db), uri, SchedulerConfig(_env_file=None))
     release = threading.Event()
     tracking.pool.submit(release.wait, 30)  # the single tracking thread is busy creating other runs
     try:
@@ -24,3 +30,23 @@ def test_known_runs_resolve_at_once_while_the_pool_is_busy(db, tmp_path):
         release.set()
     assert unknown.result(timeout=30) == {"tracking_uri": uri, "run_ids": ["mlflow-7"]}  # 9 is no run row
     tracking.close()
+
+
+def test_only_final_tracked_runs_have_their_mlflow_run_ended(db, tmp_path, monkeypatch):
+    ended = []
+    monkeypatch.setattr("service.run_tracking.finish_run",
+                        lambda uri, mlflow_id, succeeded: ended.append((mlflow_id, succeeded)))
+    owner, _ = make_user(db, "alice")
+    stored = submit(db, owner, plan([[StageSpec.build("evaluate", {"seed": i})] for i in range(4)]))
+    done, failed, live, untracked = stored.run_ids
+    records = RunRecords(db)
+    for run_id in (done, failed, live):
+        records.set_mlflow_run_id(run_id, f"mlflow-{run_id}")
+    with db.write() as session:
+        for run_id, status in ((done, RunStatus.succeeded), (failed, RunStatus.failed), (untracked, RunStatus.failed)):
+            session.execute(sa.update(Run).where(Run.id == run_id).values(status=status))
+
+    tracking = RunTracking(records, f"sqlite:///{tmp_path}/mlflow.db", SchedulerConfig(_env_file=None))
+    tracking.finish(stored.run_ids)
+    tracking.close()  # waits for the pool
+    assert sorted(ended) == [(f"mlflow-{done}", True), (f"mlflow-{failed}", False)]  # live and untracked: not ended
