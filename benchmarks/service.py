@@ -117,7 +117,7 @@ class SeedBlocks:
 
 def stage_plan(specs: list[dict[str, Any]]) -> list[Any]:
     """Every distinct StageSpec of the sweeps (dependencies first), as the service plans them."""
-    from hjepa_core.configs.experiment import SweepSpec
+    from hjepa_core.configs.sweep import SweepSpec
     from service.sweeps import plan_sweep
 
     seen: dict[str, Any] = {}
@@ -136,7 +136,7 @@ class ByHandTracking:
     it in the script's own loop, as a script would (the service does its share in a thread)."""
 
     def __init__(self, specs: list[dict[str, Any]], tracking_uri: str, label: str):
-        from hjepa_core.configs.experiment import SweepSpec
+        from hjepa_core.configs.sweep import SweepSpec
         from service.run_tracking import run_name
         from service.sweeps import plan_sweep
 

@@ -13,7 +13,7 @@ import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import Session, aliased
 
-from hjepa_core.configs.experiment import field_path_error
+from hjepa_core.configs.sweep import field_path_error
 from service.models import Artifact, ExperimentSpecRecord, Job, Metric, Run, RunJob, Sweep, User, job_dependencies
 from service.states import JobStatus, RunStatus, Stage
 

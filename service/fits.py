@@ -45,9 +45,9 @@ from pydantic import Field, field_validator, model_validator
 from sqlalchemy.orm import Session
 
 from hjepa_core.configs.base import StrictModel, canonical_json, content_hash
-from hjepa_core.configs.experiment import field_path_error
 from hjepa_core.configs.planner import LEARNED_KINDS
 from hjepa_core.configs.scaling import ScalingFitConfig
+from hjepa_core.configs.sweep import field_path_error
 from hjepa_core.scaling import (
     EQ15_FACTORS,
     EQ15_TRANSFORM,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 
-from hjepa_core.configs.experiment import STAGES
+from hjepa_core.configs.stages import STAGES
 
 
 # The stages are the experiment's (`ExperimentSpec.stage_specs`); the enum only gives SQL and the API

@@ -20,7 +20,8 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from hjepa_core.configs.base import canonical_json
-from hjepa_core.configs.experiment import STAGES, StageSpec, SweepSpec
+from hjepa_core.configs.stages import STAGES, StageSpec
+from hjepa_core.configs.sweep import SweepSpec
 from service import graph
 from service.db import Database
 from service.models import ExperimentSpecRecord, Job, Run, RunJob, Sweep, User, job_dependencies, utcnow

@@ -219,7 +219,7 @@ run_evaluate = _ray_task(evaluate_stage)
 
 @dataclass(frozen=True)
 class RayResource:
-    """One resource field of a job (`hjepa_core.configs.experiment.Resources`) in Ray's terms."""
+    """One resource field of a job (`hjepa_core.configs.stages.Resources`) in Ray's terms."""
 
     option: str  # the task option that asks for it
     cluster: str  # its name in `ray.cluster_resources()`

@@ -16,7 +16,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
-from hjepa_core.configs.experiment import SpecError
+from hjepa_core.configs.documents import SpecError
 from service.auth import AuthError, PermissionDenied
 from service.crud import FilterError
 from service.sweeps import IdempotencyConflict, QuotaExceeded, SweepTooLarge

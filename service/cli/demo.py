@@ -35,7 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hjepa_core.configs.experiment import STAGES, SweepSpec
+from hjepa_core.configs.stages import STAGES
+from hjepa_core.configs.sweep import SweepSpec
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 DEMO_SWEEPS = ("demo_sweep.yaml", "demo_sweep_flat.yaml", "demo_sweep_levels3.yaml")

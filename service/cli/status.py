@@ -6,7 +6,7 @@ import argparse
 import sys
 import time
 
-from hjepa_core.configs.experiment import STAGES
+from hjepa_core.configs.stages import STAGES
 from service.client import ApiError, Client
 from service.states import RUN_FINAL
 

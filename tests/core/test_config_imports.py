@@ -10,7 +10,8 @@ import sys
 PROBE = """
 import json, sys
 import hjepa_core.configs
-from hjepa_core.configs.experiment import ExperimentSpec, SweepSpec
+from hjepa_core.configs.experiment import ExperimentSpec
+from hjepa_core.configs.sweep import SweepSpec
 spec = ExperimentSpec(task="reach", model={"preset": "mini", "levels": 1})
 SweepSpec(name="s", base=spec, grid={"model.preset": ["nano", "tiny"]}).expand()
 print(json.dumps({"torch": sorted(m for m in sys.modules if m == "torch" or m.startswith("torch.")),

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hjepa_core.configs.experiment import SweepSpec
+from hjepa_core.configs.sweep import SweepSpec
 from hjepa_core.configs.train import TrainSpec
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"

@@ -59,7 +59,7 @@ def runs_of(client, sweep_id: str) -> list:
 
 
 def planned_spec(spec: dict) -> dict:
-    from hjepa_core.configs.experiment import SweepSpec
+    from hjepa_core.configs.sweep import SweepSpec
     from service.sweeps import plan_sweep
 
     [run] = plan_sweep(SweepSpec.model_validate(spec)).runs

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from datetime import datetime, timedelta
 
-from hjepa_core.configs.experiment import Resources, StageSpec
+from hjepa_core.configs.stages import Resources, StageSpec
 from service import auth
 from service.db import Database
 from service.models import User, utcnow

@@ -8,7 +8,7 @@ import math
 
 import sqlalchemy as sa
 
-from hjepa_core.configs.experiment import SweepSpec
+from hjepa_core.configs.sweep import SweepSpec
 from hjepa_core.data import prefix_count
 from service.cli.demo import DemoSweep, run_rows
 from service.models import Run

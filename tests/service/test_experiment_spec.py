@@ -1,12 +1,14 @@
-"""ExperimentSpec / SweepSpec (hjepa_core.configs.experiment): composition, stage keys, grids."""
+"""ExperimentSpec / SweepSpec (hjepa_core.configs.experiment, .sweep, .stages): composition, stage keys, grids."""
 
 from __future__ import annotations
 
 import pytest
 from pydantic import ValidationError
 
-from hjepa_core.configs.experiment import ExperimentSpec, SpecError, SweepSpec, parse_document
+from hjepa_core.configs.documents import SpecError, parse_document
+from hjepa_core.configs.experiment import ExperimentSpec
 from hjepa_core.configs.seeds import MAX_RUN_SEED
+from hjepa_core.configs.sweep import SweepSpec
 
 
 def keys(spec: ExperimentSpec, seed: int = 0) -> dict[str, str]:

@@ -15,8 +15,8 @@ import pytest
 import sqlalchemy as sa
 from mlflow import MlflowClient
 
-from hjepa_core.configs.experiment import SweepSpec
 from hjepa_core.configs.model import AblationConfig, ModelConfig
+from hjepa_core.configs.sweep import SweepSpec
 from hjepa_core.data import prefix_count
 from hjepa_core.models import parameter_count
 from service import fits

@@ -6,7 +6,7 @@ import threading
 
 import sqlalchemy as sa
 
-from hjepa_core.configs.experiment import StageSpec
+from hjepa_core.configs.stages import StageSpec
 from service.models import Run
 from service.run_records import RunRecords
 from service.run_tracking import RunTracking

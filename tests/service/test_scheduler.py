@@ -10,7 +10,7 @@ from concurrent.futures import Future
 import pytest
 import sqlalchemy as sa
 
-from hjepa_core.configs.experiment import Resources, StageSpec
+from hjepa_core.configs.stages import Resources, StageSpec
 from service import scheduler as scheduler_module
 from service.models import Job, Metric, Run
 from service.queue import JobQueue

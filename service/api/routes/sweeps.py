@@ -8,7 +8,8 @@ import sqlalchemy as sa
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 
-from hjepa_core.configs.experiment import SweepSpec, parse_document
+from hjepa_core.configs.documents import parse_document
+from hjepa_core.configs.sweep import SweepSpec
 from service import auth, control, crud
 from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep, wake_services
 from service.api.errors import NotFound, UnsupportedMediaType
