@@ -7,8 +7,9 @@
     png = plot_fit(fit)
     fit.to_dict()  # JSON-ready: params, effects, r2, residuals, loo_rmse, warnings, convergence
 
-Modules: law (the equation), inputs (validation, information weights), nnls (batched exact NNLS),
-fit (variable projection), bootstrap (resampled runs), diagnostics, identifiability, result, plot.
+Modules: analysis (`fit_scaling_law`: validate, fit, bootstrap, diagnose, warn), law (the equation),
+inputs (validation, information weights), solver (the variable-projection solver), nnls (batched
+exact NNLS), bootstrap (resampled runs), diagnostics, identifiability, result, plot.
 """
 
 from hjepa_core.configs.scaling import ScalingFitConfig

@@ -10,7 +10,7 @@ import numpy as np
 from hjepa_core.configs.scaling import ScalingFitConfig
 from hjepa_core.scaling.bootstrap import bootstrap_params, percentile_interval
 from hjepa_core.scaling.diagnostics import evaluate_params, leave_one_out, weighted_r2
-from hjepa_core.scaling.fit import PointFit, Problem, fit_point
+from hjepa_core.scaling.solver import PointFit, Problem, fit_point
 from hjepa_core.scaling.identifiability import (
     design_warnings,
     fit_warnings,

@@ -2,7 +2,7 @@
 
 A run is the unit that was sampled (one trained model, one evaluation), so runs are resampled, never
 individual episodes or metric points. Each resample is refitted with the same procedure as the data
-(its own coarse global search plus a warm start, then refinement; see fit.py), and every parameter
+(its own coarse global search plus a warm start, then refinement; see solver.py), and every parameter
 gets a percentile interval from the refits.
 """
 
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hjepa_core.configs.scaling import ScalingFitConfig
-from hjepa_core.scaling.fit import PointFit, Problem, fit_reweighted
+from hjepa_core.scaling.solver import PointFit, Problem, fit_reweighted
 
 
 @dataclass(frozen=True)

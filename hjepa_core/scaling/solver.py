@@ -1,4 +1,4 @@
-"""Variable projection fit of y = epsilon + sum_i a_i x_i^-alpha_i (Eq. 15, see law.py).
+"""The solver: variable projection fit of y = epsilon + sum_i a_i x_i^-alpha_i (Eq. 15, see law.py).
 
 For fixed exponents alpha the model is linear in theta = (epsilon, a_1..a_k), so theta is solved
 exactly by non-negative least squares (epsilon >= 0, a_i >= 0); only the k exponents are searched:
