@@ -1,10 +1,9 @@
 """The queue's hot-path SQL (claiming a job, building its ticket, completing it), built once, run
 with parameters.
 
-Building a SQLAlchemy statement costs more CPU than PostgreSQL needs to run it (about 1 ms of
-Python against 0.2-0.7 ms of database time per statement, measured here), and a claim runs five of
-them, a completion three to six, so these are module constants (the candidate query cached per
-dialect and resource shape) executed as Core statements on the session's connection: no ORM
+Building a SQLAlchemy statement costs more CPU than PostgreSQL needs to run it, and a claim runs
+five of them, a completion three to six, so these are module constants (the candidate query cached
+per dialect and resource shape) executed as Core statements on the session's connection: no ORM
 objects on these paths.
 
 Parameters: `now`, `n`, `worker_id` (`worker` for ADOPT), `lease_expires_at`, `ids` (an expanding list),

@@ -36,8 +36,8 @@ class RunTracking:
         self.runs = runs
         self.tracking_uri = tracking_uri
         self.retry_s = config.mlflow_retry_seconds
-        # A SQLite store takes one writer at a time: more threads only contend for its lock (measured
-        # here, 4 threads spent 53 ms of CPU per run created against 28 ms for one). A server gets the pool.
+        # A SQLite store takes one writer at a time: more threads only contend for its lock and cost
+        # more CPU per run created than one. A server gets the pool.
         threads = 1 if tracking_uri.startswith(SQLITE_PREFIX) else config.tracking_threads
         self.pool = ThreadPoolExecutor(threads, thread_name_prefix="hjepa-tracking")
         self.known: dict[int, str] = {}  # run row id -> MLflow run id

@@ -92,8 +92,8 @@ class TrackingTarget(StrictModel):
 @functools.lru_cache(maxsize=16)
 def client_for(tracking_uri: str) -> MlflowClient:
     """One client per tracking URI in each process. For a SQL store MLflow builds an engine and
-    checks its schema migrations in every new client (about 80 ms of CPU, measured here), which,
-    paid once per run, was most of the scheduler's overhead; clients are safe to share by threads."""
+    checks its schema migrations in every new client, which, paid once per run, would be most of
+    the scheduler's overhead; clients are safe to share by threads."""
     database = local_store_path(tracking_uri)
     if database is not None:
         journal_in_wal(database)
@@ -108,9 +108,8 @@ def local_store_path(tracking_uri: str) -> Path | None:
 def journal_in_wal(database: Path) -> None:
     """Put a local store's SQLite file in write-ahead-log mode (before MLflow creates its tables
     in it, when it is new). MLflow leaves SQLite's default rollback journal, which syncs the disk
-    two or three times per call: WAL took a quarter off the CPU of each MLflow call here (46 -> 35
-    ms per run created, logged and ended), and lets the scheduler and the workers read while
-    another process writes. The mode is stored in the file, so every later connection (the
+    two or three times per call; WAL makes each MLflow call cheaper and lets the scheduler and the
+    workers read while another process writes. The mode is stored in the file, so every later connection (the
     workers, `mlflow ui`) uses it. An existing store that is busy keeps its mode (logged)."""
     database.parent.mkdir(parents=True, exist_ok=True)
     try:

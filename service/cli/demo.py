@@ -317,8 +317,8 @@ def _live_runs_query() -> Any:
 
 def runs_live(db, sweep_ids: list[int]) -> int:
     """How many of the sweeps' runs are not final yet. The demo and the service benchmark poll this
-    beside the running jobs, so it is one prebuilt statement on a bare connection (0.3 ms of CPU,
-    not 2-3 ms through a session and a freshly built query)."""
+    beside the running jobs, so it is one prebuilt statement on a bare connection: a session and a
+    freshly built query would cost several times the CPU on every poll."""
     with db.engine.connect() as connection:
         return connection.execute(_live_runs_query(), {"sweep_ids": list(sweep_ids)}).scalar() or 0
 
