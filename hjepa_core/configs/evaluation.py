@@ -26,6 +26,10 @@ class ProbeConfig(StrictModel):
     warmup_steps: int = Field(6, ge=0, le=100, description="Reach: warm-up steps before probing")
     push_warmup_steps: int = Field(15, ge=0, le=100, description="Push: warm-up steps before probing")
     improve_margin_m: float = Field(0.02, ge=0, description="'improves': ends at least this much closer")
+    contact_onset_m: float = Field(0.005, gt=0, description="Push contact figure: the block has started to move")
+    contact_max_steps: int = Field(
+        60, ge=1, le=1000, description="Push contact figure: expert steps allowed for the push to start"
+    )
 
 
 class EvalConfig(StrictModel):

@@ -201,6 +201,11 @@ class TabletopEnv(gym.Env):
             self.set_sim_state(saved)
         return {k: v.copy() for k, v in self._goal_obs.items()}
 
+    def observe(self) -> dict[str, np.ndarray]:
+        """The observation of the current simulator state, without stepping (diagnostics that pose the
+        simulator with `set_sim_state` and look at it, such as the probe's counterfactual frames)."""
+        return self._observation()
+
     def sim_state(self) -> dict[str, np.ndarray]:
         """Simulator state for baselines and metrics only (learned planners never read it).
 

@@ -33,7 +33,14 @@ Figures (medians and shares over the probe states):
   farther from the proposal than the expert's does (1: the proposal is nearer the expert's state than
   any constant direction; 0.5: no better than a random direction). On Push the right next step often
   moves the pusher away from the goal (to get behind the block), so `toward_goal` can punish a good
-  proposal; this figure does not.
+  proposal; this figure does not;
+- `probe_subgoal_ratio` (levels >= 2): the proposal's distance to the expert's level-2 latent K steps
+  on, over the current latent's distance to it (1: no better than proposing to stay put; 0: exact);
+- `probe_contact` (Push): does the world model know that a push moves the block? From states where the
+  noiseless expert has just started to push, the level-1 rollout of the expert's next H actions is
+  compared with the encoded true outcome and with the same outcome but the block left where it was
+  (the share of states where the prediction is nearer the true one; 0.5: it cannot tell them apart).
+  An energy built on rollouts that miss contact cannot rank pushes, whatever its goal.
 """
 
 from __future__ import annotations
@@ -141,7 +148,7 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
     stride = model.strides[0] if getattr(model, "levels", 1) >= 2 else None
     distance_kind = planner.cfg.objective.distance
     env = make_env(env_cfg)
-    rank, improves, regret, moving, still, toward, expert_rank = [], [], [], [], [], [], []
+    rank, improves, regret, moving, still, toward, expert_rank, expert_ratio = [], [], [], [], [], [], [], []
     try:
         for i in range(cfg.states):
             seed = validation_seed(cfg.first_state + i)
@@ -179,8 +186,11 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
                 gaps = latent_distance(bank, proposal, distance_kind)
                 toward.append(float(runs[int(gaps.argmin())]["record_distance"] < start_distance))
                 expert = expert_stack(env, start, frames, min(stride, horizon), np.random.default_rng(seed))
-                expert_gap = latent_distance(encode_stacks(model, [expert], level=2), proposal, distance_kind)
+                expert_z = encode_stacks(model, [expert], level=2)
+                expert_gap = latent_distance(expert_z, proposal, distance_kind)
                 expert_rank.append(float((gaps > expert_gap).float().mean()))
+                stay_gap = latent_distance(encode_stacks(model, [buffer.stack()], level=2), expert_z, distance_kind)
+                expert_ratio.append(float(expert_gap / stay_gap.clamp_min(1e-9)))
     finally:
         env.close()
     figures = {
@@ -194,7 +204,54 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
     if toward:
         figures["probe_subgoal_toward_goal"] = float(np.mean(toward))
         figures["probe_subgoal_expert_rank"] = float(np.mean(expert_rank))
+        figures["probe_subgoal_ratio"] = float(np.median(expert_ratio))
+    if env_cfg.task == "push":
+        figures["probe_contact"] = contact_fidelity(planner, env_cfg, cfg)
     return figures
+
+
+@torch.inference_mode()
+def contact_fidelity(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> float:
+    """`probe_contact` (module docstring): the share of push states where the level-1 rollout of the
+    expert's actions is nearer the encoded true outcome than the same outcome with the block unmoved."""
+    model, horizon, k = planner.model, planner.cfg.cem.horizon, planner.model.frame_stack
+    env = make_env(env_cfg)
+    nearer = []
+    try:
+        for i in range(cfg.states):
+            seed = validation_seed(cfg.first_state + i)
+            obs, _ = env.reset(seed=seed)
+            planner.reset(ObservationStack.repeat(env.goal_observation(), k), seed)
+            expert = make_policy("scripted", env, np.random.default_rng(seed), noise=OUNoiseConfig(sigma=0.0))
+            expert.reset()
+            buffer = FrameBuffer(k)
+            buffer.reset(obs)
+            block_start = env.sim_state()["block_pos"]
+            for _ in range(cfg.contact_max_steps):  # the expert's approach, until the block starts to move
+                buffer.push(env.step(expert.act())[0])
+                if np.linalg.norm(env.sim_state()["block_pos"] - block_start) > cfg.contact_onset_m:
+                    break
+            else:
+                continue
+            history, before = buffer.stack(), env.sim_state()
+            actions = []
+            for _ in range(horizon):
+                actions.append(expert.act())
+                buffer.push(env.step(actions[-1])[0])
+            pushed = buffer.stack()
+            unmoved = {**env.sim_state(), "block_pos": before["block_pos"], "block_quat": before["block_quat"]}
+            env.set_sim_state(unmoved)
+            buffer.frames[-1] = env.observe()
+            outcomes = encode_stacks(model, [pushed, buffer.stack()])
+            z1 = model.encode(history.batch(planner.device))
+            token, _ = planner.scorer(z1)
+            plan = torch.as_tensor(np.array(actions), device=planner.device)[None]
+            predicted = model.rollout(z1, plan, token)[:, -1]
+            gaps = latent_distance(predicted, outcomes, planner.cfg.objective.distance)
+            nearer.append(0.5 if gaps[0] == gaps[1] else float(gaps[0] < gaps[1]))  # a tie: cannot tell
+    finally:
+        env.close()
+    return float(np.mean(nearer)) if nearer else float("nan")
 
 
 def at_rest(stack: ObservationStack) -> dict[str, np.ndarray]:

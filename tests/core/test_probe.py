@@ -8,6 +8,7 @@ from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.evaluation import ProbeConfig
 from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.configs.seeds import EVALUATION_SEED_BASE, VALIDATION_SEED_BASE, evaluation_seed, validation_seed
+from hjepa_core.envs.tabletop import STATE_LAYOUT
 from hjepa_core.evaluation.probe import direction_candidates, probe_model
 from tests.core.planning_double import SCALE, KinematicDouble
 
@@ -29,6 +30,23 @@ class RetreatingDouble(KinematicDouble):
     def propose_subgoal(self, z, z_goal, level=2):
         toward = super().propose_subgoal(z, z_goal, level)
         return 2 * z - toward
+
+
+class BlockStillDouble(KinematicDouble):
+    """Its latent holds the pusher and the block (from the state vector), and it believes the block never moves."""
+
+    def __init__(self, env: EnvConfig, **kw) -> None:
+        super().__init__(env, **kw)
+        self.latent_dims = (6,) * self.levels
+        self.lift_maps = [torch.eye(6) for _ in range(self.levels - 1)]
+
+    def encode(self, obs):
+        state = obs["state"][:, -1].float()
+        return SCALE * torch.cat([state[:, STATE_LAYOUT["ee_pos"]], state[:, STATE_LAYOUT["block_pos"]]], dim=-1)
+
+    def rollout(self, z1, actions, subgoal):
+        pusher = super().rollout(z1[:, :3], actions, subgoal)
+        return torch.cat([pusher, z1[:, None, 3:].expand_as(pusher)], dim=-1)
 
 
 class MotionDouble(KinematicDouble):
@@ -92,6 +110,15 @@ def test_motion_in_the_latent_drags_the_rank_correlation_down():
     # a still view of the same end states ranks them as well as the faithful model does
     assert motion["probe_static_corr_still"] > 0.9 > motion["probe_static_corr_moving"]
     assert "probe_subgoal_toward_goal" not in motion  # a one-level model proposes no sub-goal
+
+
+def test_the_contact_figure_catches_a_model_that_never_moves_the_block():
+    push = EnvConfig(task="push", obs_mode="state")
+    blind = probe_model(KinematicDouble(push, frame_stack=1), FLAT, push, PROBE)
+    still = probe_model(BlockStillDouble(push, frame_stack=1), FLAT, push, PROBE)
+    assert blind["probe_contact"] == 0.5  # its latent has no block: the two outcomes look the same
+    assert still["probe_contact"] < 0.2  # its rollouts match the block left where it was
+    assert "probe_contact" not in probe_model(KinematicDouble(REACH, frame_stack=1), FLAT, REACH, PROBE)
 
 
 def test_the_probe_runs_on_validation_seeds_only():
