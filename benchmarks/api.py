@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> dict:
     from service import auth
     from service.api.main import create_app
     from service.db import Database, upgrade
-    from service.run_records import RunRecords
+    from service.jobs.run_records import RunRecords
     from service.settings import Settings
 
     admin_dsn = PG_ADMIN_DSN.format(host=args.pg_host, port=args.pg_port, user=args.pg_user, dbname=args.pg_admin_db)

@@ -137,7 +137,7 @@ class ByHandTracking:
 
     def __init__(self, specs: list[dict[str, Any]], tracking_uri: str, label: str):
         from hjepa_core.configs.sweep import SweepSpec
-        from service.run_tracking import run_name
+        from service.jobs.run_tracking import run_name
         from service.sweeps import plan_sweep
 
         self.tracking_uri = tracking_uri
@@ -262,8 +262,8 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
     from service.cli.demo import demo_token, serve_in_thread
     from service.client import Client
     from service.db import Database, upgrade
-    from service.models import Job
-    from service.scheduler import Scheduler
+    from service.tables import Job
+    from service.jobs.scheduler import Scheduler
     from service.settings import Settings
 
     settings = Settings(data_dir=data_dir)
@@ -310,7 +310,7 @@ def submit_and_wait(client: Any, db: Any, specs: list[dict[str, Any]]) -> tuple[
 def _job_ids(sweep_ids: list[int]) -> Any:
     import sqlalchemy as sa
 
-    from service.models import Run, RunJob
+    from service.tables import Run, RunJob
 
     return sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(sweep_ids))
 

@@ -13,7 +13,7 @@ import secrets
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from service.models import ApiToken, User
+from service.tables import ApiToken, User
 
 TOKEN_PREFIX = "hjp_"
 TOKEN_BYTES = 32

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from service import graph
-from service.models import Job, Run, RunJob, Sweep, utcnow
-from service.states import JOB_FINAL, JOB_LIVE, RUN_LIVE, JobStatus, RunStatus
+from service.jobs import graph
+from service.tables import Job, Run, RunJob, Sweep, utcnow
+from service.jobs.states import JOB_FINAL, JOB_LIVE, RUN_LIVE, JobStatus, RunStatus
 
 
 @dataclass

@@ -57,11 +57,11 @@ from hjepa_core.scaling import (
     fit_scaling_law,
 )
 from hjepa_core.scaling.inputs import MAX_FACTORS
-from service import crud
+from service import reads
 from service.db import Database
-from service.models import MAX_ID, NAME_LENGTH, ExperimentSpecRecord, Fit, Run, Sweep, User
+from service.tables import MAX_ID, NAME_LENGTH, ExperimentSpecRecord, Fit, Run, Sweep, User
 from service.settings import Settings
-from service.states import RunStatus
+from service.jobs.states import RunStatus
 
 SUCCESS_METRIC = "success_rate"  # summarize_episodes: share of episodes ending within the threshold
 EPISODES_METRIC = "episodes"  # summarize_episodes: episodes evaluated
@@ -192,7 +192,7 @@ def select_runs(session: Session, request: FitRequest) -> RunTable:
                            .where(*conditions, Run.status == RunStatus.succeeded).order_by(Run.id)).all()
     specs = dict(session.execute(sa.select(ExperimentSpecRecord.spec_hash, ExperimentSpecRecord.spec)
                                  .where(ExperimentSpecRecord.spec_hash.in_(sorted({r.spec_hash for r in rows})))).all())
-    metrics = crud.latest_metrics(session, [r.id for r in rows])
+    metrics = reads.latest_metrics(session, [r.id for r in rows])
     selection = {"matched": matched, "by_status": {str(s): n for s, n in sorted(by_status.items())},
                  "succeeded": succeeded}
     if MODEL_FACTORS & set(request.factors):
@@ -215,11 +215,11 @@ def _planner_kind(spec: dict[str, Any]) -> str | None:
 
 def _conditions(session: Session, request: FitRequest) -> list[sa.ColumnElement[bool]]:
     runs = request.runs or RunSelection()
-    filters = crud.RunFilters(sweep_id=request.sweep_id, sweep_ids=runs.sweep_ids, owner=runs.owner, spec=runs.spec,
+    filters = reads.RunFilters(sweep_id=request.sweep_id, sweep_ids=runs.sweep_ids, owner=runs.owner, spec=runs.spec,
                               metric=runs.metric)
     try:
-        return crud.run_conditions(session, filters)
-    except crud.FilterError as error:
+        return reads.run_conditions(session, filters)
+    except reads.FilterError as error:
         raise FitRequestError(("body", "runs", error.loc[-1]), str(error)) from None
 
 

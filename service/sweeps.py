@@ -22,12 +22,12 @@ from sqlalchemy.orm import Session
 from hjepa_core.configs.base import canonical_json
 from hjepa_core.configs.stages import STAGES, StageSpec
 from hjepa_core.configs.sweep import SweepSpec
-from service import graph
+from service.jobs import graph
 from service.db import Database
-from service.models import ExperimentSpecRecord, Job, Run, RunJob, Sweep, User, job_dependencies, utcnow
-from service.run_records import record_metrics
+from service.tables import ExperimentSpecRecord, Job, Run, RunJob, Sweep, User, job_dependencies, utcnow
+from service.jobs.run_records import record_metrics
 from service.settings import Settings
-from service.states import RUN_LIVE, JobStatus, run_status
+from service.jobs.states import RUN_LIVE, JobStatus, run_status
 
 
 class SweepTooLarge(ValueError):

@@ -40,8 +40,8 @@ def test_layering_check_detects_a_violation(tmp_path):
 
 # The scheduler's side of the job system drives the queue and the run records through their methods:
 # it builds no SQL and touches no table (procrastinate's split: the worker loop never runs SQL).
-JOB_LOOP = ("service/scheduler.py", "service/run_tracking.py")
-SQL_MODULES = {"sqlalchemy", "service.models", "service.queue_sql", "service.graph"}
+JOB_LOOP = ("service/jobs/scheduler.py", "service/jobs/run_tracking.py")
+SQL_MODULES = {"sqlalchemy", "service.tables", "service.jobs.queue_sql", "service.jobs.graph"}
 
 
 def sql_imports(path: pathlib.Path) -> set[str]:
@@ -61,5 +61,5 @@ def test_the_scheduler_runs_no_sql_of_its_own(module):
 
 def test_the_sql_check_detects_a_table_import(tmp_path):
     bad = tmp_path / "bad.py"
-    bad.write_text("import sqlalchemy as sa\nfrom service.models import Job\nfrom service import queue\n")
-    assert sql_imports(bad) == {"sqlalchemy", "service.models", "service.models.Job"}
+    bad.write_text("import sqlalchemy as sa\nfrom service.tables import Job\nfrom service import queue\n")
+    assert sql_imports(bad) == {"sqlalchemy", "service.tables", "service.tables.Job"}

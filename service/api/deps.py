@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 
 from service import auth
 from service.db import Database
-from service.models import MAX_ID, User
+from service.tables import MAX_ID, User
 from service.settings import Settings
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})

@@ -18,7 +18,7 @@ from pydantic import ValidationError
 
 from hjepa_core.configs.documents import SpecError
 from service.auth import AuthError, PermissionDenied
-from service.crud import FilterError
+from service.reads import FilterError
 from service.sweeps import IdempotencyConflict, QuotaExceeded, SweepTooLarge
 
 log = logging.getLogger("hjepa.api")

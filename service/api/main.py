@@ -21,7 +21,7 @@ from service.settings import Settings
 
 
 class BackgroundService(Protocol):
-    """Something that runs beside the API, e.g. the scheduler that drives `service.queue.JobQueue`."""
+    """Something that runs beside the API, e.g. the scheduler that drives `service.jobs.queue.JobQueue`."""
 
     def start(self, db: Database, settings: Settings) -> None: ...
 

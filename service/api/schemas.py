@@ -7,8 +7,8 @@ from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.models import NAME_LENGTH
-from service.states import JobStatus, RunStatus, Stage
+from service.tables import NAME_LENGTH
+from service.jobs.states import JobStatus, RunStatus, Stage
 
 T = TypeVar("T")
 USER_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.@-]*$"

@@ -118,7 +118,7 @@ def start_service(ctx: DemoContext) -> None:
     from service.api.main import create_app
     from service.client import Client
     from service.db import Database, upgrade
-    from service.scheduler import Scheduler
+    from service.jobs.scheduler import Scheduler
     from workers.ray_runtime import init_ray, shutdown_ray
 
     settings = ctx.settings
@@ -252,7 +252,7 @@ def demo_token(db) -> str:
     import sqlalchemy as sa
 
     from service import auth
-    from service.models import User
+    from service.tables import User
 
     with db.write() as session:
         user = session.scalar(sa.select(User).where(User.name == DEMO_MEMBER))
@@ -288,8 +288,8 @@ def stage_progress(db, sweep_ids: list[int]) -> dict[str, dict[str, int]]:
     """Per stage: distinct jobs the sweeps need, how many are done, running and failed."""
     import sqlalchemy as sa
 
-    from service.models import Job, Run, RunJob
-    from service.states import JOB_ACTIVE, JOB_FAILED, JobStatus
+    from service.tables import Job, Run, RunJob
+    from service.jobs.states import JOB_ACTIVE, JOB_FAILED, JobStatus
 
     needed = sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(sweep_ids))
     counts: dict[str, dict[str, int]] = defaultdict(lambda: {"total": 0, "done": 0, "running": 0, "failed": 0})
@@ -308,8 +308,8 @@ def stage_progress(db, sweep_ids: list[int]) -> dict[str, dict[str, int]]:
 def _live_runs_query() -> Any:
     import sqlalchemy as sa
 
-    from service.models import Run
-    from service.states import RUN_LIVE
+    from service.tables import Run
+    from service.jobs.states import RUN_LIVE
 
     return (sa.select(sa.func.count()).select_from(Run)
             .where(Run.sweep_id.in_(sa.bindparam("sweep_ids", expanding=True)), Run.status.in_(RUN_LIVE)))
@@ -328,15 +328,15 @@ def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
     from the run's stored metrics as the fits read them (`service.fits.factor_value`)."""
     import sqlalchemy as sa
 
-    from service import crud, fits
-    from service.models import ExperimentSpecRecord, Run
+    from service import fits, reads
+    from service.tables import ExperimentSpecRecord, Run
 
     names = {s.sweep_id: s.spec.name for s in sweeps}
     with db.read() as session:
         runs = session.execute(sa.select(Run, ExperimentSpecRecord.spec)
                                .join(ExperimentSpecRecord, ExperimentSpecRecord.spec_hash == Run.spec_hash)
                                .where(Run.sweep_id.in_(list(names))).order_by(Run.sweep_id, Run.cell)).all()
-        metrics_of = crud.latest_metrics(session, [run.id for run, _ in runs])
+        metrics_of = reads.latest_metrics(session, [run.id for run, _ in runs])
     rows = []
     for run, spec in runs:
         metrics = metrics_of.get(run.id, {})

@@ -1,5 +1,5 @@
 """`hjepa scheduler`: a scheduler without the API. It claims jobs from the database and runs them
-on Ray (`service.scheduler`); `hjepa serve` runs one beside the API unless
+on Ray (`service.jobs.scheduler`); `hjepa serve` runs one beside the API unless
 HJEPA_SCHEDULER_ENABLED=false.
 
 Several may run at once against one database (the queue's leases keep every job with one of
@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from service.db import Database, upgrade
-    from service.scheduler import Scheduler
+    from service.jobs.scheduler import Scheduler
     from service.settings import SchedulerConfig
 
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -15,10 +15,10 @@ DEFAULT_PORT = 8000
 
 
 def background_services(settings: Settings) -> list:
-    """What runs beside the API: the Ray scheduler (`service.scheduler.Scheduler`, a
+    """What runs beside the API: the Ray scheduler (`service.jobs.scheduler.Scheduler`, a
     `service.api.main.BackgroundService`), unless HJEPA_SCHEDULER_ENABLED=false (an API-only
     replica; schedulers then run as `hjepa scheduler`)."""
-    from service.scheduler import Scheduler
+    from service.jobs.scheduler import Scheduler
     from service.settings import SchedulerConfig
 
     config = SchedulerConfig()

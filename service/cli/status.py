@@ -8,7 +8,7 @@ import time
 
 from hjepa_core.configs.stages import STAGES
 from service.client import ApiError, Client
-from service.states import RUN_FINAL
+from service.jobs.states import RUN_FINAL
 
 BAR_WIDTH = 30
 RUN_ORDER = ("succeeded", "running", "queued", "failed", "cancelled")

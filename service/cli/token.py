@@ -43,7 +43,7 @@ def bootstrap_admin(settings: Settings, name: str, label: str) -> str | None:
     """Create the first admin directly in the database; None if an admin already exists."""
     from service import auth
     from service.db import Database, upgrade
-    from service.models import User
+    from service.tables import User
 
     upgrade(settings.database_url)
     db = Database(settings.database_url)

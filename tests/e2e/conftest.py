@@ -47,26 +47,26 @@ class Service:
         return client_for(self.settings.mlflow_tracking_uri)
 
     def runs(self, sweep_id: int) -> list:
-        from service.models import Run
+        from service.tables import Run
 
         with self.db.read() as session:
             return list(session.scalars(sa.select(Run).where(Run.sweep_id == sweep_id).order_by(Run.id)))
 
     def jobs(self, sweep_id: int) -> list:
-        from service.models import Job, Run, RunJob
+        from service.tables import Job, Run, RunJob
 
         with self.db.read() as session:
             ids = sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id == sweep_id)
             return list(session.scalars(sa.select(Job).where(Job.id.in_(ids)).order_by(Job.id)))
 
     def all_jobs(self) -> list:
-        from service.models import Job
+        from service.tables import Job
 
         with self.db.read() as session:
             return list(session.scalars(sa.select(Job).order_by(Job.id)))
 
     def metrics(self, run_id: int) -> dict[str, float]:
-        from service.models import Metric
+        from service.tables import Metric
 
         with self.db.read() as session:
             return {m.key: m.value for m in session.scalars(sa.select(Metric).where(Metric.run_id == run_id)

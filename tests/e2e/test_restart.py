@@ -17,7 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from service.states import JOB_ACTIVE, JobStatus, RunStatus, Stage
+from service.jobs.states import JOB_ACTIVE, JobStatus, RunStatus, Stage
 from tests.e2e.conftest import make_service
 from tests.e2e.specs import sweep_yaml
 from tests.workers.conftest import free_port

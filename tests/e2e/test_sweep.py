@@ -12,10 +12,10 @@ import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
 from service.api.main import create_app
-from service.models import Artifact
-from service.scheduler import Scheduler
+from service.tables import Artifact
+from service.jobs.scheduler import Scheduler
 from service.settings import SchedulerConfig
-from service.states import JobStatus, RunStatus, Stage
+from service.jobs.states import JobStatus, RunStatus, Stage
 from tests.e2e.specs import sweep_yaml
 from workers.artifacts import open_store
 from workers.tasks import latest_checkpoint, ray_options, run_train

@@ -13,7 +13,7 @@ import pytest
 import sqlalchemy as sa
 
 from service.db import Database, upgrade
-from service.models import Base
+from service.tables import Base
 
 PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
 PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/{name}"

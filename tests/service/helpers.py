@@ -8,7 +8,7 @@ from datetime import datetime, timedelta
 from hjepa_core.configs.stages import Resources, StageSpec
 from service import auth
 from service.db import Database
-from service.models import User, utcnow
+from service.tables import User, utcnow
 from service.sweeps import PlannedRun, StoredSweep, SweepPlan, store_sweep
 
 
@@ -63,7 +63,7 @@ YAML = {"content-type": "application/yaml"}
 def row_counts(db: Database) -> dict[str, int]:
     import sqlalchemy as sa
 
-    from service.models import Base
+    from service.tables import Base
 
     with db.read() as session:
         return {t.name: session.scalar(sa.select(sa.func.count()).select_from(t)) for t in Base.metadata.sorted_tables}

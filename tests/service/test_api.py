@@ -5,8 +5,8 @@ from __future__ import annotations
 import hashlib
 import json
 
-from service.queue import ArtifactRecord, JobQueue
-from service.run_records import RunRecords
+from service.jobs.queue import ArtifactRecord, JobQueue
+from service.jobs.run_records import RunRecords
 from tests.service.helpers import YAML, row_counts, sweep_yaml
 
 

@@ -8,7 +8,7 @@ import logging
 import pytest
 import sqlalchemy as sa
 
-from service.models import ApiToken
+from service.tables import ApiToken
 from tests.service.helpers import YAML, sweep_yaml
 
 
@@ -60,7 +60,7 @@ def test_mutating_route_auth_matrix(client, app, members, route):
     if route == "revoke token":
         with app.state.db.write() as session:  # alice's only token is revoked: give her another to revoke
             from service.auth import issue_token
-            from service.models import User
+            from service.tables import User
             issue_token(session, session.get(User, alice.id))
         path = f"/tokens/{max_token(app, alice)}"
     assert call(client, method, path, body, admin.headers).status_code in OK[method]

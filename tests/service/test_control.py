@@ -5,10 +5,10 @@ from __future__ import annotations
 import sqlalchemy as sa
 
 from service import control
-from service.models import Job, Metric, Run, RunJob, Sweep
-from service.queue import JobQueue
+from service.tables import Job, Metric, Run, RunJob, Sweep
+from service.jobs.queue import JobQueue
 from service.settings import Settings
-from service.states import JobStatus, RunStatus
+from service.jobs.states import JobStatus, RunStatus
 from tests.service.helpers import chain, make_user, plan, submit
 
 SETTINGS = Settings(max_attempts=1)

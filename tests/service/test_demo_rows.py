@@ -11,9 +11,9 @@ import sqlalchemy as sa
 from hjepa_core.configs.sweep import SweepSpec
 from hjepa_core.data import prefix_count
 from service.cli.demo import DemoSweep, run_rows
-from service.models import Run
-from service.run_records import record_metrics
-from service.states import RunStatus
+from service.tables import Run
+from service.jobs.run_records import record_metrics
+from service.jobs.states import RunStatus
 from service.sweeps import plan_sweep
 from tests.service.helpers import make_user, submit
 

@@ -22,10 +22,10 @@ from hjepa_core.models import parameter_count
 from service import fits
 from service.cli import build_parser
 from service.client import Client
-from service.models import Fit, Run
-from service.run_records import record_metrics
+from service.tables import Fit, Run
+from service.jobs.run_records import record_metrics
 from service.settings import Settings
-from service.states import RunStatus
+from service.jobs.states import RunStatus
 from service.sweeps import plan_sweep
 from tests.service.conftest import API_LIMITS
 from tests.service.helpers import row_counts, submit

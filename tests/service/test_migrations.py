@@ -9,7 +9,7 @@ from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 
 from service.db import autogenerate_filter, current_revision, downgrade, head_revision, make_engine, upgrade
-from service.models import Base
+from service.tables import Base
 from tests.service.conftest import PG_URL, create_pg_database, drop_pg_database
 
 TABLES = {"users", "api_tokens", "sweeps", "experiment_specs", "runs", "jobs", "job_dependencies", "run_jobs", "artifacts", "metrics",

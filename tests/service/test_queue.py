@@ -8,10 +8,10 @@ from collections import Counter
 import pytest
 import sqlalchemy as sa
 
-from service.models import Job, Metric, Run
-from service.queue import LOG_TAIL_CHARS, ArtifactRecord, JobQueue, backoff_seconds, fair_share_order
+from service.tables import Job, Metric, Run
+from service.jobs.queue import LOG_TAIL_CHARS, ArtifactRecord, JobQueue, backoff_seconds, fair_share_order
 from service.settings import Settings
-from service.states import JobStatus, RunStatus
+from service.jobs.states import JobStatus, RunStatus
 from tests.service.helpers import Clock, chain, make_user, plan, submit
 
 SETTINGS = Settings(lease_seconds=30, max_attempts=3, backoff_base_seconds=10, backoff_max_seconds=100)

@@ -7,11 +7,11 @@ import threading
 import sqlalchemy as sa
 
 from hjepa_core.configs.stages import StageSpec
-from service.models import Run
-from service.run_records import RunRecords
-from service.run_tracking import RunTracking
+from service.tables import Run
+from service.jobs.run_records import RunRecords
+from service.jobs.run_tracking import RunTracking
 from service.settings import SchedulerConfig
-from service.states import RunStatus
+from service.jobs.states import RunStatus
 from tests.service.helpers import make_user, plan, submit
 
 
@@ -34,7 +34,7 @@ def test_known_runs_resolve_at_once_while_the_pool_is_busy(db, tmp_path):
 
 def test_only_final_tracked_runs_have_their_mlflow_run_ended(db, tmp_path, monkeypatch):
     ended = []
-    monkeypatch.setattr("service.run_tracking.finish_run",
+    monkeypatch.setattr("service.jobs.run_tracking.finish_run",
                         lambda uri, mlflow_id, succeeded: ended.append((mlflow_id, succeeded)))
     owner, _ = make_user(db, "alice")
     stored = submit(db, owner, plan([[StageSpec.build("evaluate", {"seed": i})] for i in range(4)]))

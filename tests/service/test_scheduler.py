@@ -11,12 +11,12 @@ import pytest
 import sqlalchemy as sa
 
 from hjepa_core.configs.stages import Resources, StageSpec
-from service import scheduler as scheduler_module
-from service.models import Job, Metric, Run
-from service.queue import JobQueue
-from service.scheduler import Scheduler
+from service.jobs import scheduler as scheduler_module
+from service.tables import Job, Metric, Run
+from service.jobs.queue import JobQueue
+from service.jobs.scheduler import Scheduler
 from service.settings import SchedulerConfig
-from service.states import JobStatus, RunStatus
+from service.jobs.states import JobStatus, RunStatus
 from tests.service.helpers import make_user, plan, submit
 
 GiB = 2**30

@@ -13,7 +13,7 @@ from fastapi.responses import FileResponse
 from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, SettingsDep
 from service.api.errors import Conflict, NotFound
 from service.api.schemas import ArtifactOut, Page
-from service.models import Artifact, RunJob
+from service.tables import Artifact, RunJob
 
 router = APIRouter(tags=["artifacts"])
 

@@ -19,7 +19,7 @@ from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, Op
 from service.api.errors import Conflict, NotFound
 from service.api.routes.artifacts import local_path
 from service.api.schemas import Page
-from service.models import Fit, Sweep
+from service.tables import Fit, Sweep
 
 router = APIRouter(tags=["fits"])
 

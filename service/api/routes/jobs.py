@@ -8,12 +8,12 @@ import sqlalchemy as sa
 from fastapi import APIRouter
 from fastapi.responses import PlainTextResponse
 
-from service import auth, control, crud
+from service import auth, control, reads
 from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep
 from service.api.errors import NotFound
 from service.api.schemas import JobDetail, JobSummary, Outcome, Page
-from service.models import Job
-from service.states import JobStatus, Stage
+from service.tables import Job
+from service.jobs.states import JobStatus, Stage
 
 router = APIRouter(tags=["jobs"])
 
@@ -22,7 +22,7 @@ router = APIRouter(tags=["jobs"])
 def list_jobs(_: CurrentUser, session: SessionDep, stage: Stage | None = None, status: JobStatus | None = None,
               sweep_id: OptionalId = None, run_id: OptionalId = None, limit: Limit = 50,
               offset: Offset = 0) -> dict[str, Any]:
-    conditions = crud.job_conditions(stage, status, sweep_id, run_id)
+    conditions = reads.job_conditions(stage, status, sweep_id, run_id)
     total = session.scalar(sa.select(sa.func.count()).select_from(Job).where(*conditions)) or 0
     items = session.scalars(sa.select(Job).where(*conditions).order_by(Job.id).limit(limit).offset(offset)).all()
     return {"items": items, "total": total, "limit": limit, "offset": offset}
@@ -37,7 +37,7 @@ def _job(session, job_id: int) -> Job:
 
 @router.get("/jobs/{job_id}", response_model=JobDetail)
 def get_job(job_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, Any]:
-    return crud.job_detail(session, _job(session, job_id))
+    return reads.job_detail(session, _job(session, job_id))
 
 
 @router.get("/jobs/{job_id}/log", response_class=PlainTextResponse)

@@ -7,12 +7,12 @@ from typing import Annotated, Any
 import sqlalchemy as sa
 from fastapi import APIRouter, Query, Request
 
-from service import auth, control, crud
+from service import auth, control, reads
 from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, wake_services
 from service.api.errors import NotFound
 from service.api.schemas import MetricOut, Outcome, Page, RunDetail, RunOut
-from service.models import ExperimentSpecRecord, Job, Metric, Run, RunJob, User
-from service.states import RunStatus
+from service.tables import ExperimentSpecRecord, Job, Metric, Run, RunJob, User
+from service.jobs.states import RunStatus
 
 router = APIRouter(tags=["runs"])
 
@@ -34,8 +34,8 @@ def list_runs(
     offset: Offset = 0,
 ) -> dict[str, Any]:
     """Runs in id order. Filters combine with AND; `spec` and `metric` may repeat."""
-    filters = crud.RunFilters(sweep_id=sweep_id, status=status, owner=owner, spec=spec, metric=metric)
-    items, total = crud.list_runs(session, filters, limit, offset)
+    filters = reads.RunFilters(sweep_id=sweep_id, status=status, owner=owner, spec=spec, metric=metric)
+    items, total = reads.list_runs(session, filters, limit, offset)
     return {"items": items, "total": total, "limit": limit, "offset": offset}
 
 
@@ -52,9 +52,9 @@ def get_run(run_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, An
     owner = session.scalar(sa.select(User.name).where(User.id == run.owner_id))
     jobs = session.scalars(sa.select(Job).join(RunJob, RunJob.job_id == Job.id)
                            .where(RunJob.run_id == run.id).order_by(Job.id)).all()
-    metrics = crud.latest_metrics(session, [run.id]).get(run.id, {})
+    metrics = reads.latest_metrics(session, [run.id]).get(run.id, {})
     spec = session.get(ExperimentSpecRecord, run.spec_hash).spec
-    return {**crud.run_dict(run, owner, metrics), "spec": spec, "jobs": jobs}
+    return {**reads.run_dict(run, owner, metrics), "spec": spec, "jobs": jobs}
 
 
 @router.get("/runs/{run_id}/metrics", response_model=list[MetricOut])

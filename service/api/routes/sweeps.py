@@ -10,11 +10,11 @@ from fastapi.concurrency import run_in_threadpool
 
 from hjepa_core.configs.documents import parse_document
 from hjepa_core.configs.sweep import SweepSpec
-from service import auth, control, crud
+from service import auth, control, reads
 from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep, wake_services
 from service.api.errors import NotFound, UnsupportedMediaType
 from service.api.schemas import Outcome, Page, SweepCreated, SweepDetail, SweepOut
-from service.models import IDEMPOTENCY_KEY_LENGTH, Sweep, User
+from service.tables import IDEMPOTENCY_KEY_LENGTH, Sweep, User
 from service.sweeps import StoredSweep, check_declared_size, request_hash, submit_sweep
 
 router = APIRouter(tags=["sweeps"])
@@ -90,7 +90,7 @@ async def create_sweep(
 @router.get("/sweeps", response_model=Page[SweepOut])
 def list_sweeps(_: CurrentUser, session: SessionDep, limit: Limit = 50, offset: Offset = 0,
                 owner: Annotated[str | None, Query(max_length=64)] = None) -> dict[str, Any]:
-    items, total = crud.list_sweeps(session, owner, limit, offset)
+    items, total = reads.list_sweeps(session, owner, limit, offset)
     return {"items": items, "total": total, "limit": limit, "offset": offset}
 
 
@@ -106,8 +106,8 @@ def get_sweep(sweep_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str
     """The sweep, its spec, and progress: runs per status, jobs per stage and status."""
     sweep = _sweep(session, sweep_id)
     owner = session.scalar(sa.select(User.name).where(User.id == sweep.owner_id))
-    runs = crud.run_counts(session, [sweep.id])[sweep.id]
-    return {**crud.sweep_dict(sweep, owner, runs), "spec": sweep.spec, "jobs": crud.job_counts(session, sweep.id)}
+    runs = reads.run_counts(session, [sweep.id])[sweep.id]
+    return {**reads.sweep_dict(sweep, owner, runs), "spec": sweep.spec, "jobs": reads.job_counts(session, sweep.id)}
 
 
 @router.post("/sweeps/{sweep_id}/cancel", response_model=Outcome)

@@ -9,7 +9,7 @@ from service import auth
 from service.api.deps import AdminUser, CurrentUser, IdPath, SessionDep
 from service.api.errors import Conflict, NotFound
 from service.api.schemas import TokenCreate, TokenCreated, TokenOut, UserCreate, UserOut
-from service.models import ApiToken, User, utcnow
+from service.tables import ApiToken, User, utcnow
 
 router = APIRouter(tags=["users"])
 

@@ -18,8 +18,8 @@ import functools
 import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql, sqlite
 
-from service.models import Artifact, Job, Metric, RunJob, User, job_dependencies
-from service.states import JOB_ACTIVE, JobStatus
+from service.tables import Artifact, Job, Metric, RunJob, User, job_dependencies
+from service.jobs.states import JOB_ACTIVE, JobStatus
 
 RESOURCE_FIELDS = ("num_cpus", "num_gpus", "memory_mb")
 # What the fair-share choice needs of each candidate (not the payload)

@@ -14,8 +14,8 @@ from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import Session, aliased
 
 from hjepa_core.configs.sweep import field_path_error
-from service.models import Artifact, ExperimentSpecRecord, Job, Metric, Run, RunJob, Sweep, User, job_dependencies
-from service.states import JobStatus, RunStatus, Stage
+from service.tables import Artifact, ExperimentSpecRecord, Job, Metric, Run, RunJob, Sweep, User, job_dependencies
+from service.jobs.states import JobStatus, RunStatus, Stage
 
 METRIC_FILTER = re.compile(r"^(?P<key>[A-Za-z0-9_./:-]+)(?P<op>>=|<=|==|!=|=|>|<)(?P<value>.+)$")
 OPERATORS = {">=": "__ge__", "<=": "__le__", "==": "__eq__", "=": "__eq__", "!=": "__ne__", ">": "__gt__",

@@ -1,5 +1,5 @@
-"""The durable job queue that a scheduler drives in-process (`service.scheduler`): every SQL
-statement of the job system's loop runs behind its methods (run bookkeeping: `service.run_records`).
+"""The durable job queue that a scheduler drives in-process (`service.jobs.scheduler`): every SQL
+statement of the job system's loop runs behind its methods (run bookkeeping: `service.jobs.run_records`).
 
     queue = JobQueue(db, settings)
     for job in queue.claim("worker-1", n=4, resources={"num_cpus": 8, "num_gpus": 1}):
@@ -27,14 +27,14 @@ from typing import Any
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from service import graph
-from service import queue_sql as sql
+from service.jobs import graph
+from service.jobs import queue_sql as sql
 from service.db import Database
-from service.models import Job, utcnow
-from service.queue_sql import RESOURCE_FIELDS
-from service.run_records import record_metrics
+from service.tables import Job, utcnow
+from service.jobs.queue_sql import RESOURCE_FIELDS
+from service.jobs.run_records import record_metrics
 from service.settings import Settings
-from service.states import JOB_ACTIVE, JOB_LIVE, JobStatus, Stage
+from service.jobs.states import JOB_ACTIVE, JOB_LIVE, JobStatus, Stage
 
 LOG_TAIL_CHARS = 20_000  # the job's stored log tail keeps only the last this many characters
 

@@ -21,13 +21,13 @@ from typing import Any
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from service.models import Job, Run, RunJob, job_dependencies, utcnow
-from service.states import JOB_FINAL, JOB_LIVE, JobStatus, RunStatus, run_status
+from service.tables import Job, Run, RunJob, job_dependencies, utcnow
+from service.jobs.states import JOB_FINAL, JOB_LIVE, JobStatus, RunStatus, run_status
 
 CHUNK = 500  # ids per IN (...) list, well under SQLite's bound-parameter limit
 _runs, _jobs, _run_jobs, _deps = Run.__table__, Job.__table__, RunJob.__table__, job_dependencies
 _run_ids = sa.bindparam("run_ids", expanding=True)
-# Built once: claiming and completing jobs run these (service.queue_sql says why that matters). Through
+# Built once: claiming and completing jobs run these (service.jobs.queue_sql says why that matters). Through
 # `session.execute`, not its connection, except on the claim path: callers may hold unflushed ORM changes.
 START_RUNS = (sa.update(_runs).where(_runs.c.id.in_(_run_ids), _runs.c.status == RunStatus.queued,
                                      _runs.c.cancelled.is_(False))

@@ -8,7 +8,7 @@
 Each turn of the loop:
 1. `requeue_expired()`: jobs of schedulers that stopped heartbeating go back to the queue.
 2. Claim ready jobs up to the Ray cluster's free capacity (CPU, GPU, memory: the job's resources).
-3. Make sure every run a claimed job serves has its MLflow run (`service.run_tracking.RunTracking`,
+3. Make sure every run a claimed job serves has its MLflow run (`service.jobs.run_tracking.RunTracking`,
    in a small thread pool, so a slow or unreachable MLflow never stalls the loop).
 4. Dispatch the job as Ray tasks with `ray_options(resources)` (`workers.tasks.RAY_RESOURCES` maps
    a job's resources to Ray, for the tasks and for the cluster's capacity): a collection fans out over its
@@ -27,8 +27,8 @@ one that died re-adopts the jobs still leased to it and dispatches them again (s
 idempotent: finished outputs are returned as they are, training resumes from its last checkpoint);
 under any other id, those jobs return to the queue when their leases expire.
 
-The loop runs no SQL of its own: it calls the queue (`service.queue.JobQueue`) and, through
-`RunTracking`, the run records (`service.run_records`); a test of the import graph keeps it so.
+The loop runs no SQL of its own: it calls the queue (`service.jobs.queue.JobQueue`) and, through
+`RunTracking`, the run records (`service.jobs.run_records`); a test of the import graph keeps it so.
 Its settings are `service.settings.SchedulerConfig`.
 
 MLflow outages: a run whose MLflow run cannot be created is dispatched untracked (its metrics
@@ -55,11 +55,11 @@ from typing import Any
 import ray
 
 from service.db import Database
-from service.queue import RESOURCE_FIELDS, ArtifactRecord, ClaimedJob, JobQueue
-from service.run_records import RunRecords
-from service.run_tracking import RunTracking
+from service.jobs.queue import RESOURCE_FIELDS, ArtifactRecord, ClaimedJob, JobQueue
+from service.jobs.run_records import RunRecords
+from service.jobs.run_tracking import RunTracking
 from service.settings import SchedulerConfig, Settings
-from service.states import Stage
+from service.jobs.states import Stage
 from workers.ray_runtime import init_ray
 from workers.tasks import (
     RAY_RESOURCES,

@@ -1,7 +1,7 @@
 """Run bookkeeping in SQL: the metrics each run keeps, its MLflow run id, and what tracking a run needs.
 
 The job queue records a finished job's metrics for every run of the job (`record_metrics`, in the
-completing transaction); `service.run_tracking.RunTracking` reads and writes runs only through
+completing transaction); `service.jobs.run_tracking.RunTracking` reads and writes runs only through
 `RunRecords`, so the scheduler's side of the job system runs no SQL of its own.
 """
 
@@ -14,10 +14,10 @@ from typing import Any
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from service import queue_sql as sql
+from service.jobs import queue_sql as sql
 from service.db import Database
-from service.models import ExperimentSpecRecord, Run, Sweep, User, utcnow
-from service.states import RunStatus
+from service.tables import ExperimentSpecRecord, Run, Sweep, User, utcnow
+from service.jobs.states import RunStatus
 
 
 @dataclass(frozen=True)

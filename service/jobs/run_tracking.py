@@ -18,9 +18,9 @@ from collections.abc import Collection
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
-from service.run_records import RunRecords
+from service.jobs.run_records import RunRecords
 from service.settings import SchedulerConfig
-from service.states import RUN_FINAL, RunStatus
+from service.jobs.states import RUN_FINAL, RunStatus
 from workers.tracking import fail_fast_http, finish_run, start_tracked_run
 from workers.uris import SQLITE_PREFIX
 

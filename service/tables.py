@@ -14,7 +14,7 @@ import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
-from service.states import JobStatus, RunStatus, Stage
+from service.jobs.states import JobStatus, RunStatus, Stage
 
 JSONType = sa.JSON().with_variant(postgresql.JSONB(), "postgresql")
 NAME_LENGTH = 128
