@@ -1,5 +1,6 @@
 """The `hjepa` command line. Subcommands are imported lazily so `hjepa --help` stays fast
-(torch, ray and mlflow take seconds to import).
+(torch, ray and mlflow take seconds to import). The science commands, which need no server, live
+with the science (`hjepa_core.cli`); `fit` fits a CSV there and a stored sweep through the API.
 
 Each subcommand module exposes `add_arguments(parser)` and `run(args) -> int | None`.
 """
@@ -17,10 +18,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("service.cli.demo", "run the embedded demo end to end"),
-    "collect": ("service.cli.collect", "collect a trajectory dataset locally"),
-    "models": ("service.cli.models", "list model presets and their parameter counts"),
-    "train": ("service.cli.train", "train an H-JEPA locally on a stored dataset"),
-    "evaluate": ("service.cli.evaluate", "evaluate a checkpoint or a baseline in closed loop"),
+    "collect": ("hjepa_core.cli.collect", "collect a trajectory dataset locally"),
+    "models": ("hjepa_core.cli.models", "list model presets and their parameter counts"),
+    "train": ("hjepa_core.cli.train", "train an H-JEPA locally on a stored dataset"),
+    "evaluate": ("hjepa_core.cli.evaluate", "evaluate a checkpoint or a baseline in closed loop"),
     "fit": ("service.cli.fit", "fit the scaling law (Eq. 15) to a CSV or a sweep"),
     "bench": ("service.cli.bench", "run a benchmark and print JSON"),
     "serve": ("service.cli.serve", "migrate the database and run the API (+ scheduler)"),
