@@ -19,7 +19,7 @@ from hjepa_core.planning.mpc import ManualMPC, TabletopModel
 from hjepa_core.planning.objective import latent_distance, planning_objective
 from hjepa_core.planning.observations import ObservationStack
 from hjepa_core.planning.oracle import OraclePlanner
-from hjepa_core.planning.uniform import RandomPlanner
+from hjepa_core.planning.random_actions import RandomPlanner
 
 
 def make_planner(cfg: PlannerConfig, model: Any | None = None, env: EnvConfig | None = None):

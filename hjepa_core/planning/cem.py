@@ -1,8 +1,8 @@
 """Cross-entropy method over action sequences, batched over candidates (paper §IV-E, Algorithm 1, Table VII).
 
 Receding horizon: `plan` optimises an H-step sequence and returns the best candidate; the caller executes its
-first action and calls `plan` again at the next step. Three details made CEM planning work for peers (DESIGN
-science notes) and are built in:
+first action and calls `plan` again at the next step. Three details made CEM planning work for peer projects
+(DINO-WM, TD-MPC2) and are built in:
 
 - warm start: each step starts from the previous step's final mean shifted by one step (the freed last step
   is zero), instead of from scratch;

@@ -7,7 +7,7 @@
      observation K_l env steps on (K_2 = K, K_3 = K^2).
 5-10. CEM over level-1 action sequences: the level-1 predictor rolls candidates out conditioned on the
      level-2 sub-goal s_2 (its sub-goal token c1, Eq. 6).
-8.   Score (the choice DESIGN asks us to document, the same sub-goal space as `hjepa_core.models.hjepa`): the
+8.   Score (Algorithm 1 leaves it open; the same sub-goal space as `hjepa_core.models.hjepa`): the
      predicted level-1 latent at t+K is lifted through the target f2 and compared with s_2 in level-2 space
      by Eq. 14. We map the rollout up rather than decode the sub-goal down: f2 is trained and needs no extra
      head, and s_2 is trained to be exactly the lifted target latent at t+K. `objective.subgoal_score =

@@ -2,8 +2,8 @@
 
 A learned planner is built from a model and its config, never from an env. It receives the goal
 observation at `reset` and the last k observations at `act`, both as read-only `ObservationStack`s, so no
-code path leads from it to simulator state (DESIGN: planners that read simulator state are an evaluation
-leak seen in peer projects).
+code path leads from it to simulator state (a planner that reads simulator state leaks the answer into the
+evaluation, a failure seen in peer projects).
 
 The world model is anything with the planning interface of `hjepa_core.models` (`HJEPA`):
 `levels`, `strides`, `latent_dims`, `action_dim`, `frame_stack`, `encode`, `encode_goal`, `lift`,
@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from hjepa_core.configs.planner import PlannerConfig
+from hjepa_core.devices import resolve_device
 from hjepa_core.planning.cem import CEM
 from hjepa_core.planning.objective import planning_objective
 from hjepa_core.planning.observations import ObservationStack
@@ -33,13 +34,11 @@ def model_device(model: Any) -> torch.device:
     return first.device if first is not None else torch.device("cpu")
 
 
-def resolve_device(requested: str, model: Any | None) -> torch.device:
-    """`auto` runs the planner where the model lives (CPU when there is no model)."""
+def planner_device(requested: str, model: Any | None) -> torch.device:
+    """`auto` runs the planner where the model lives (CPU when there is no model); otherwise the one rule."""
     if requested == "auto":
         return model_device(model) if model is not None else torch.device("cpu")
-    if requested == "cuda" and not torch.cuda.is_available():
-        raise ValueError("planner.device='cuda' but no CUDA device is available")
-    return torch.device(requested)
+    return resolve_device(requested, "planner.device")
 
 
 class LatentPlanner:
@@ -50,7 +49,7 @@ class LatentPlanner:
     def __init__(self, cfg: PlannerConfig, model: Any) -> None:
         self.cfg = cfg
         self.model = model
-        self.device = resolve_device(cfg.device, model)
+        self.device = planner_device(cfg.device, model)
         if model_device(model) != self.device:
             raise ValueError(f"planner.device={cfg.device!r} resolves to {self.device}, the model is on {model_device(model)}")
         self.cem = CEM(cfg.cem, model.action_dim, self.device)
@@ -63,7 +62,7 @@ class LatentPlanner:
 
     @torch.inference_mode()
     def reset(self, goal: ObservationStack, seed: int) -> None:
-        """A new episode: embed the goal once with the target encoder (DESIGN science notes), reseed CEM."""
+        """A new episode: embed the goal once with the target encoder (how training embeds goals), reseed CEM."""
         self.goal_z1 = self.model.encode_goal(goal.batch(self.device))  # [1, D1]
         self.last_subgoal = None
         self.cem.reset(seed)
