@@ -67,9 +67,12 @@ def fit_data(data: FitData, config: ScalingFitConfig | None = None) -> ScalingFi
     fitted = evaluate_params(data.x, point_params)
 
     samples = converged = None
+    degenerate = 0
     if config.n_bootstrap:
         boot = bootstrap_params(problem, point, config, np.random.default_rng(bootstrap_seed))
-        samples, converged = boot.params, boot.converged
+        degenerate = boot.degenerate
+        if len(boot.params):  # every resample degenerate: no interval, as without a bootstrap
+            samples, converged = boot.params, boot.converged
     loo_predictions = loo_converged = None
     if config.leave_one_out:
         loo_predictions, loo_converged = leave_one_out(problem, point, config)
@@ -78,6 +81,7 @@ def fit_data(data: FitData, config: ScalingFitConfig | None = None) -> ScalingFi
     reasons = {**without_effect(data.factors, point_params), **by_design}
     convergence = point.convergence(data.factors)
     convergence["bootstrap_converged_fraction"] = None if converged is None else float(converged.mean())
+    convergence["bootstrap_degenerate"] = degenerate
     convergence["loo_converged_fraction"] = None if loo_converged is None else float(loo_converged.mean())
     warnings = (
         design_warnings(data)
@@ -147,6 +151,9 @@ def _convergence_warnings(
         share = convergence[key]
         if share is not None and share < MIN_CONVERGED_FRACTION:
             out.append(f"{key.rsplit('_', 2)[0]}: only {share:.0%} of the refits converged; intervals may be too wide")
+    if convergence["bootstrap_degenerate"]:
+        out.append(f"bootstrap: {convergence['bootstrap_degenerate']} resamples were degenerate (too few distinct "
+                   "factor settings to pin the curve) and were skipped; intervals come from the rest")
     for i, f in enumerate(factors):
         spread = convergence["alpha_spread_at_best"][f]
         if f"alpha_{f}" not in reasons and spread > START_SPREAD_RTOL * point.alpha[i]:
