@@ -12,6 +12,8 @@ from typing import Any, Literal
 
 import yaml
 
+from hjepa_core.configs.base import NUL, nul_problem
+
 
 class SpecError(ValueError):
     """A spec problem located at `loc` (a field path), e.g. ("grid", "model.stride")."""
@@ -67,12 +69,17 @@ def _refuse_constant(name: str) -> None:
 
 
 def _refuse_non_finite(value: Any, loc: tuple[str | int, ...]) -> None:
+    """Non-finite numbers and NUL characters anywhere, located (neither can be stored as JSON text)."""
     if isinstance(value, float) and not math.isfinite(value):
         raise SpecError(("body", *loc), f"{value} is not a finite number")
+    if isinstance(value, str) and NUL in value:
+        raise SpecError(("body", *loc), nul_problem(value))
     if isinstance(value, dict):
         for key, item in value.items():
             if not isinstance(key, str):
                 raise SpecError(("body", *loc), f"keys must be strings, got {key!r}")
+            if NUL in key:
+                raise SpecError(("body", *loc), f"key {key!r}: {nul_problem(key)}")
             _refuse_non_finite(item, (*loc, key))
     elif isinstance(value, list):
         for index, item in enumerate(value):

@@ -11,9 +11,11 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Path, Query, Request, Security
+from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
+from hjepa_core.configs.base import nul_problem
 from service import auth
 from service.db import Database
 from service.tables import MAX_ID, User
@@ -36,6 +38,15 @@ def wake_services(request: Request) -> None:
     """Tell the services beside the API (the scheduler) that new jobs were queued."""
     for service in request.app.state.services:
         service.wake()
+
+
+def refuse_nul_query(request: Request) -> None:
+    """App-wide: a NUL in any query parameter is a 422 naming it (the database cannot compare
+    text containing NUL, so it would otherwise surface as a 500)."""
+    for name, value in request.query_params.multi_items():
+        problem = nul_problem(name) or nul_problem(value)
+        if problem:
+            raise RequestValidationError([{"loc": ("query", name), "msg": problem, "type": "string_nul"}])
 
 
 def get_session(request: Request, db: Annotated[Database, Depends(get_db)]) -> Iterator[Session]:

@@ -11,9 +11,10 @@ from collections.abc import AsyncIterator, Sequence
 from contextlib import asynccontextmanager
 from typing import Protocol
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 
 from service.api import errors
+from service.api.deps import refuse_nul_query
 from service.api.limits import BodyLimit
 from service.api.routes import artifacts, fits, health, jobs, runs, sweeps, users
 from service.db import Database
@@ -49,6 +50,7 @@ def create_app(settings: Settings | None = None, services: Sequence[BackgroundSe
                 database.dispose()
 
     app = FastAPI(title="hjepa-lab", version="0.1.0", lifespan=lifespan,
+                  dependencies=[Depends(refuse_nul_query)],
                   description="Sweeps of H-JEPA experiments: submit, watch, cancel, retry, query results.")
     app.state.settings = settings
     app.state.db = database

@@ -7,6 +7,7 @@ from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from hjepa_core.configs.base import NoNulText
 from service.tables import NAME_LENGTH
 from service.jobs.states import JobStatus, RunStatus, Stage
 
@@ -14,7 +15,9 @@ T = TypeVar("T")
 USER_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.@-]*$"
 
 
-class Strict(BaseModel):
+class Strict(NoNulText):
+    """A request body: unknown fields and NUL characters are refused (422 naming the field)."""
+
     model_config = ConfigDict(extra="forbid")
 
 

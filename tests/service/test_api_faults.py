@@ -1,0 +1,57 @@
+"""Inputs that used to answer 500 (issue 18 §3): each now gets a 4xx naming the field, on both
+databases, and writes nothing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.service.helpers import YAML, row_counts, sweep_yaml
+
+JSON = {"content-type": "application/json"}
+SWEEP = {"name": "s", "base": {"task": "reach"}, "seeds": [0]}
+
+
+def _refused(response, status: int, loc: list) -> None:
+    assert response.status_code == status, response.text
+    detail = response.json()["detail"]
+    assert any(d["loc"][:len(loc)] == loc for d in detail), detail
+    assert all(d["msg"] for d in detail)
+
+
+# -- NUL in any text -----------------------------------------------------------------------------
+@pytest.mark.parametrize(("path", "params", "loc"), [
+    ("/runs", {"owner": "a\x00b"}, ["query", "owner"]),
+    ("/sweeps", {"owner": "\x00"}, ["query", "owner"]),
+    ("/users", {"name": "\x00"}, ["query", "name"]),
+    ("/runs/1/metrics", {"key": "\x00"}, ["query", "key"]),
+    ("/runs", {"spec": "planner.device=a\x00"}, ["query", "spec"]),
+    ("/runs", {"spec": ["model.preset=nano", "planner.device=\x00"]}, ["query", "spec"]),
+])
+def test_nul_in_a_query_parameter_is_422(client, members, path, params, loc):
+    _refused(client.get(path, params=params, headers=members["admin"].headers), 422, loc)
+
+
+@pytest.mark.parametrize(("path", "body", "loc"), [
+    ("/users/{admin}/tokens", {"label": "\x00"}, ["body", "label"]),
+    ("/sweeps", {**SWEEP, "name": "a\x00b"}, ["body", "name"]),
+    ("/sweeps", {**SWEEP, "base": {"task": "reach", "planner": {"device": "cp\x00u"}}},
+     ["body", "base", "planner", "device"]),
+    ("/sweeps", {**SWEEP, "grid": {"planner.de\x00vice": ["cpu"]}}, ["body", "grid"]),
+    ("/fits", {"runs": {"owner": "a\x00b"}}, ["body", "runs", "owner"]),
+    ("/fits", {"runs": {"spec": ["planner.device=\x00"]}}, ["body", "runs", "spec"]),
+    ("/fits", {"sweep_id": 1, "name": "\x00"}, ["body", "name"]),
+])
+def test_nul_in_a_json_field_is_422_and_writes_nothing(client, app, members, path, body, loc):
+    before = row_counts(app.state.db)
+    response = client.post(path.format(admin=members["admin"].id), content=json.dumps(body),
+                           headers={**members["admin"].headers, **JSON})
+    _refused(response, 422, loc)
+    assert "NUL" in json.dumps(response.json())
+    assert row_counts(app.state.db) == before
+
+
+def test_nul_in_a_yaml_sweep_is_422(client, members):
+    response = client.post("/sweeps", content=sweep_yaml(name='"a\\0b"'), headers={**members["alice"].headers, **YAML})
+    _refused(response, 422, ["body", "name"])
