@@ -15,16 +15,33 @@ def nul_problem(value: Any) -> str | None:
     """Why `value` (a string, or strings nested in lists and mappings) cannot be stored, or None.
 
     NUL is refused everywhere: the stores specs and labels go to (PostgreSQL text and JSONB, file
-    names) cannot hold it, so accepting it would fail later, far from the field that carried it."""
-    if isinstance(value, str):
-        return f"NUL characters are not allowed (at index {value.index(NUL)})" if NUL in value else None
-    if isinstance(value, dict):
-        items = [*value.keys(), *value.values()]
-    elif isinstance(value, list | tuple | set | frozenset):
-        items = list(value)
-    else:
-        return None  # numbers, and nested models (they check their own fields)
-    return next((p for p in map(nul_problem, items) if p), None)
+    names) cannot hold it, so accepting it would fail later, far from the field that carried it.
+    Walks without recursion, so a deeply nested value cannot overflow the stack here."""
+    stack = [value]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, str) and NUL in item:
+            return f"NUL characters are not allowed (at index {item.index(NUL)})"
+        if isinstance(item, dict):
+            stack.extend(item.keys())
+            stack.extend(item.values())
+        elif isinstance(item, list | tuple | set | frozenset):
+            stack.extend(item)  # numbers, and nested models (they check their own fields), pass
+    return None
+
+
+def nesting_depth(value: Any) -> int:
+    """How deeply lists and mappings nest in `value` (a scalar is 0), without recursion, so that
+    an absurdly deep value is measured rather than overflowing the stack."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict):
+            item = list(item.values())
+        if isinstance(item, list | tuple):
+            deepest = max(deepest, depth + 1)
+            stack.extend((child, depth + 1) for child in item)
+    return deepest
 
 
 class NoNulText(BaseModel):

@@ -12,7 +12,9 @@ from typing import Any, Literal
 
 import yaml
 
-from hjepa_core.configs.base import NUL, nul_problem
+from hjepa_core.configs.base import NUL, nesting_depth, nul_problem
+
+MAX_DOCUMENT_DEPTH = 64  # a spec nests a few levels; far deeper is an attack on the recursive readers
 
 
 class SpecError(ValueError):
@@ -60,6 +62,8 @@ def parse_document(text: str | bytes, fmt: Literal["yaml", "json"] | None = None
         raise SpecError(("body",), f"malformed {fmt.upper()}: {error}") from None
     if not isinstance(data, dict):
         raise SpecError(("body",), f"expected a mapping at the top level, got {type(data).__name__}")
+    if nesting_depth(data) > MAX_DOCUMENT_DEPTH:  # before anything walks it recursively
+        raise SpecError(("body",), f"nested more than {MAX_DOCUMENT_DEPTH} levels deep")
     _refuse_non_finite(data, ())
     return data
 

@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, Field, ValidationError, ValidationInfo, field_serializer, field_validator
 
-from hjepa_core.configs.base import StrictModel, canonical_json
+from hjepa_core.configs.base import StrictModel, canonical_json, nesting_depth
 from hjepa_core.configs.documents import SpecError, parse_document
 from hjepa_core.configs.experiment import ExperimentSpec
 from hjepa_core.configs.seeds import MAX_RUN_SEED
@@ -23,6 +23,7 @@ MAX_NAME_LENGTH = 128
 MAX_GRID_AXES = 16
 MAX_GRID_VALUES = 1_000  # per axis; the service also caps the whole grid x seeds (its settings)
 MAX_SEEDS = 1_000
+MAX_GRID_VALUE_DEPTH = 16  # lists/mappings inside one grid value; no spec field nests deeper than a few
 MAX_PRIORITY = 100
 
 Seed = Annotated[int, Field(ge=0, le=MAX_RUN_SEED, strict=True)]
@@ -103,6 +104,9 @@ class SweepSpec(StrictModel):
                 raise ValueError(f"{path}: unknown field path: {problem}")
             if not 1 <= len(values) <= MAX_GRID_VALUES:
                 raise ValueError(f"{path}: needs 1 to {MAX_GRID_VALUES} values, got {len(values)}")
+            for index, value in enumerate(values):  # before anything recurses into the values
+                if nesting_depth(value) > MAX_GRID_VALUE_DEPTH:
+                    raise ValueError(f"{path}[{index}]: nested more than {MAX_GRID_VALUE_DEPTH} levels deep")
             seen = [canonical_json(v) for v in values]
             if len(set(seen)) != len(seen):
                 raise ValueError(f"{path}: values must be distinct, got {values}")
@@ -154,3 +158,4 @@ class SweepSpec(StrictModel):
         path = Path(path)
         fmt = "json" if path.suffix.lower() == ".json" else "yaml"
         return cls.from_text(path.read_bytes(), fmt)
+

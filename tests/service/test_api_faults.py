@@ -55,3 +55,26 @@ def test_nul_in_a_json_field_is_422_and_writes_nothing(client, app, members, pat
 def test_nul_in_a_yaml_sweep_is_422(client, members):
     response = client.post("/sweeps", content=sweep_yaml(name='"a\\0b"'), headers={**members["alice"].headers, **YAML})
     _refused(response, 422, ["body", "name"])
+
+
+# -- deep nesting in a grid value ----------------------------------------------------------------
+def _nested(depth: int) -> str:
+    return "[" * depth + "0.5" + "]" * depth
+
+
+@pytest.mark.parametrize("depth", [17, 60])
+def test_deeply_nested_grid_value_is_422(client, app, members, depth):
+    before = row_counts(app.state.db)
+    body = json.dumps(SWEEP)[:-1] + ', "grid": {"data.fraction": [' + _nested(depth) + "]}}"
+    response = client.post("/sweeps", content=body, headers={**members["alice"].headers, **JSON})
+    _refused(response, 422, ["body", "grid"])
+    assert "nested more than" in response.json()["detail"][0]["msg"]
+    assert row_counts(app.state.db) == before
+
+
+@pytest.mark.parametrize("depth", [100, 450, 500, 980, 5_000])
+def test_deeply_nested_sweep_document_is_422(client, app, members, depth):
+    body = json.dumps(SWEEP)[:-1] + ', "grid": {"data.fraction": [' + _nested(depth) + "]}}"
+    response = client.post("/sweeps", content=body, headers={**members["alice"].headers, **JSON})
+    _refused(response, 422, ["body"])
+    assert "nested" in response.json()["detail"][0]["msg"] or "recursion" in response.json()["detail"][0]["msg"]
