@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections import defaultdict
 from collections.abc import Sequence
@@ -53,6 +54,8 @@ def _spec_filter(expression: str) -> tuple[str, bool | float | str]:
         value = raw  # a bare word is a string
     if not isinstance(value, bool | int | float | str):
         raise FilterError("spec", f"{path}: compare with a number, a boolean or a string, got {raw!r}")
+    if isinstance(value, float) and not math.isfinite(value):  # 1e999 parses as inf; no spec holds it
+        raise FilterError("spec", f"{path}: {raw!r} is not a finite number")
     return path, value
 
 
@@ -81,6 +84,8 @@ def _metric_condition(expression: str) -> sa.ColumnElement[bool]:
         threshold = float(match["value"])
     except ValueError:
         raise FilterError("metric", f"{match['value']!r} is not a number") from None
+    if not math.isfinite(threshold):
+        raise FilterError("metric", f"{match['value']!r} is not a finite number")
     later = aliased(Metric)
     newer = sa.select(later.id).where(later.run_id == Metric.run_id, later.key == Metric.key, later.step > Metric.step)
     passing = sa.select(Metric.run_id).where(Metric.key == match["key"], ~sa.exists(newer),

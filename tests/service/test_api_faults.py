@@ -78,3 +78,28 @@ def test_deeply_nested_sweep_document_is_422(client, app, members, depth):
     response = client.post("/sweeps", content=body, headers={**members["alice"].headers, **JSON})
     _refused(response, 422, ["body"])
     assert "nested" in response.json()["detail"][0]["msg"] or "recursion" in response.json()["detail"][0]["msg"]
+
+
+# -- non-finite numbers in run filters -----------------------------------------------------------
+@pytest.mark.parametrize(("param", "value"), [
+    ("spec", "data.fraction=1e999"), ("spec", "data.fraction=-1e999"),
+    ("metric", "success_rate>=1e999"), ("metric", "success_rate<nan"),
+])
+def test_non_finite_run_filter_is_422(client, members, param, value):
+    response = client.get("/runs", params={param: value}, headers=members["alice"].headers)
+    _refused(response, 422, ["query", param])
+    assert "finite" in response.json()["detail"][0]["msg"]
+
+
+@pytest.mark.parametrize(("field", "value"), [("spec", "data.fraction=1e999"), ("metric", "success_rate>-1e999")])
+def test_non_finite_fit_filter_is_422(client, members, field, value):
+    response = client.post("/fits", json={"runs": {field: [value]}}, headers=members["alice"].headers)
+    _refused(response, 422, ["body", "runs", field])
+    assert "finite" in response.json()["detail"][0]["msg"]
+
+
+def test_finite_spec_filter_still_matches(client, members):
+    headers = {**members["alice"].headers, **YAML}
+    assert client.post("/sweeps", content=sweep_yaml(), headers=headers).status_code == 202
+    response = client.get("/runs", params={"spec": "data.fraction=0.5"}, headers=members["alice"].headers)
+    assert response.status_code == 200 and response.json()["total"] == 2
