@@ -3,7 +3,10 @@
 Validation problems answer `{"detail": [{"loc": [...], "msg": ..., "type": ...}]}` (FastAPI's
 shape: `loc` is the field path, starting with body / query / path / header); other errors
 answer `{"detail": "message"}`. Unexpected exceptions are logged and answer a bare 500 that
-reveals nothing (no input, no token).
+reveals nothing (no input, no token); a database that cannot be reached answers 503 with
+Retry-After. Both come from `CatchAll`, a middleware, not from an `Exception` handler: Starlette
+re-raises after such a handler, and the server then drops the keep-alive connection, so the
+client's next request failed too.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from sqlalchemy import exc as sa_exc
 
 from hjepa_core.configs.documents import SpecError
 from service.auth import AuthError, PermissionDenied
@@ -22,6 +26,7 @@ from service.reads import FilterError
 from service.sweeps import IdempotencyConflict, QuotaExceeded, SweepTooLarge
 
 log = logging.getLogger("hjepa.api")
+RETRY_AFTER_S = 5  # a restarting database is usually back within seconds
 
 
 class NotFound(Exception):
@@ -109,7 +114,47 @@ def install(app: FastAPI) -> None:
     async def not_found(_: Request, error: NotFound) -> JSONResponse:
         return JSONResponse(status_code=404, content={"detail": str(error)})
 
-    @app.exception_handler(Exception)
-    async def unexpected(request: Request, error: Exception) -> JSONResponse:
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return JSONResponse(status_code=500, content={"detail": "internal server error"})
+    app.add_middleware(CatchAll)
+
+
+def database_unavailable(error: BaseException) -> bool:
+    """The database could not be reached or dropped the connection (not a bad query)."""
+    if isinstance(error, sa_exc.OperationalError | sa_exc.TimeoutError | sa_exc.DisconnectionError):
+        return True
+    return isinstance(error, sa_exc.DBAPIError) and error.connection_invalidated
+
+
+def unexpected_response(error: BaseException) -> JSONResponse:
+    if database_unavailable(error):
+        return JSONResponse(status_code=503, content={"detail": "the database is unavailable; retry shortly"},
+                            headers={"Retry-After": str(RETRY_AFTER_S)})
+    return JSONResponse(status_code=500, content={"detail": "internal server error"})
+
+
+class CatchAll:
+    """Pure ASGI middleware inside the server-error layer: an exception no handler took becomes a
+    JSON 500 (503 for a database outage) and is *not* re-raised, so the connection stays usable."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        started = False
+
+        async def tracking_send(message):
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracking_send)
+        except Exception as error:
+            if started:  # half a response is out: nothing sane can follow on this connection
+                raise
+            if database_unavailable(error):
+                log.warning("database unavailable on %s %s: %s", scope["method"], scope["path"], type(error).__name__)
+            else:
+                log.exception("unhandled error on %s %s", scope["method"], scope["path"])
+            await unexpected_response(error)(scope, receive, send)

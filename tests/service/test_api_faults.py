@@ -3,9 +3,19 @@ databases, and writes nothing."""
 
 from __future__ import annotations
 
+import contextlib
+import http.client
 import json
+import socket
+import threading
+import time
+from collections.abc import Iterator
 
 import pytest
+import uvicorn
+from sqlalchemy import exc as sa_exc
+
+from service.api.errors import RETRY_AFTER_S
 
 from tests.service.helpers import YAML, row_counts, sweep_yaml
 
@@ -103,3 +113,70 @@ def test_finite_spec_filter_still_matches(client, members):
     assert client.post("/sweeps", content=sweep_yaml(), headers=headers).status_code == 202
     response = client.get("/runs", params={"spec": "data.fraction=0.5"}, headers=members["alice"].headers)
     assert response.status_code == 200 and response.json()["total"] == 2
+
+
+# -- unexpected errors and database outages ------------------------------------------------------
+@contextlib.contextmanager
+def _served(app) -> Iterator[int]:
+    """The app behind a real uvicorn on a free port (keep-alive is the server's, not TestClient's)."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, lifespan="off", log_level="critical"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.02)
+    try:
+        yield port
+    finally:
+        server.should_exit = True
+        thread.join(10)
+
+
+def _broken(app, error: Exception) -> None:
+    def boom() -> None:
+        raise error
+
+    app.add_api_route("/boom", boom)
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)  # nothing here depends on the database
+def test_an_unexpected_error_is_a_json_500_and_the_connection_survives(app, members):
+    _broken(app, RuntimeError("token=secret"))
+    with _served(app) as port:
+        connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        connection.request("GET", "/boom")
+        first = connection.getresponse()
+        body = json.loads(first.read())
+        assert first.status == 500 and body == {"detail": "internal server error"}
+        assert (first.getheader("connection") or "").lower() != "close"
+        connection.request("GET", "/users/me", headers=members["alice"].headers)  # same socket
+        second = connection.getresponse()
+        assert second.status == 200 and json.loads(second.read())["name"] == "alice"
+        connection.close()
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_a_lost_database_connection_is_503_with_retry_after(app, client):
+    _broken(app, sa_exc.OperationalError("SELECT 1", {}, Exception("server closed the connection unexpectedly")))
+    response = client.get("/boom")
+    assert response.status_code == 503 and int(response.headers["retry-after"]) > 0
+    assert "database" in response.json()["detail"]
+
+
+def test_database_outage_answers_503_on_data_endpoints(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from service.api.main import create_app
+    from service.settings import Settings
+
+    nobody_listens = "postgresql+psycopg://postgres@127.0.0.1:1/none?connect_timeout=2"
+    settings = Settings(database_url=nobody_listens, data_dir=tmp_path / "data")
+    with TestClient(create_app(settings)) as client:
+        for path in ("/runs", "/sweeps", "/users/me"):
+            response = client.get(path, headers={"Authorization": "Bearer hj_whatever"})
+            assert response.status_code == 503, (path, response.text)
+            assert response.headers["retry-after"] == str(RETRY_AFTER_S)
+        assert client.get("/health").status_code == 200
