@@ -1,10 +1,18 @@
-"""A request body limit, so an absurd upload is refused (413) before anyone parses it."""
+"""A request body limit, so an absurd upload is refused (413) before anyone parses it, and the
+checks every JSON body gets before FastAPI parses it (`CheckedBodyRoute`)."""
 
 from __future__ import annotations
 
 import json
 
+from fastapi.exceptions import RequestValidationError
+from fastapi.routing import APIRoute
+
+from hjepa_core.configs.base import nesting_depth
+from hjepa_core.configs.documents import MAX_DOCUMENT_DEPTH
 from service.api.errors import BodyTooLarge
+
+MAX_JSON_DEPTH = MAX_DOCUMENT_DEPTH  # no request body nests deeper than a spec
 
 
 class BodyLimit:
@@ -40,3 +48,50 @@ class BodyLimit:
         await send({"type": "http.response.start", "status": 413,
                     "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
         await send({"type": "http.response.body", "body": body})
+
+
+def _body_invalid(message: str, kind: str) -> RequestValidationError:
+    return RequestValidationError([{"loc": ("body",), "msg": message, "type": kind}])
+
+
+def _is_json(content_type: str | None) -> bool:
+    media = (content_type or "application/json").split(";")[0].strip().lower()
+    return media == "application/json" or media.endswith("+json")
+
+
+def check_json_body(body: bytes) -> None:
+    """UTF-8, and not nested absurdly deep; otherwise a 422 located at the body. Malformed JSON is
+    left to FastAPI, which reports it with its position."""
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise _body_invalid(f"not UTF-8 text: {error.reason} at byte {error.start}", "utf8_invalid") from None
+    too_deep = _body_invalid(f"nested more than {MAX_JSON_DEPTH} levels deep", "json_too_deep")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError:
+        return
+    except RecursionError:
+        raise too_deep from None
+    if nesting_depth(data) > MAX_JSON_DEPTH:
+        raise too_deep
+
+
+class CheckedBodyRoute(APIRoute):
+    """A route whose JSON body is read and checked before FastAPI parses it, so that a streamed body
+    over the limit is a 413 and invalid UTF-8 or absurd nesting a located 422, not FastAPI's bare
+    400 "There was an error parsing the body". Routes that read their body themselves (POST
+    /sweeps, via parse_document) have no body field and check it there, the same way."""
+
+    def get_route_handler(self):
+        handler = super().get_route_handler()
+        if self.body_field is None:
+            return handler
+
+        async def checked(request):
+            body = await request.body()  # raises BodyTooLarge (413) while streaming; cached for FastAPI
+            if body and _is_json(request.headers.get("content-type")):
+                check_json_body(body)
+            return await handler(request)
+
+        return checked

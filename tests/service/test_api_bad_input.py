@@ -120,7 +120,7 @@ def test_over_quota_is_refused_and_writes_nothing(client, app, members):
     ("POST", "/users", {"json": {"name": "has space"}}, 422, ["body", "name"]),
     ("POST", "/users", {"json": {"name": "ok", "is_admin": "maybe"}}, 422, ["body", "is_admin"]),
     ("POST", "/users", {"content": "[" * 100_000 + "]" * 100_000, "headers": JSON}, 413, ["body"]),
-    ("POST", "/users", {"content": "[" * 20_000 + "]" * 20_000, "headers": JSON}, 400, None),  # too deep to parse
+    ("POST", "/users", {"content": "[" * 20_000 + "]" * 20_000, "headers": JSON}, 422, ["body"]),  # too deep
     ("POST", "/users/1/tokens", {"json": {"label": 5}}, 422, ["body", "label"]),
     ("POST", "/sweeps", {"content": sweep_yaml(), "headers": {**YAML, "Idempotency-Key": "k" * 500}}, 422,
      ["header", "idempotency-key"]),

@@ -17,6 +17,7 @@ from sqlalchemy import exc as sa_exc
 
 from service.api.errors import RETRY_AFTER_S
 
+from tests.service.conftest import API_LIMITS
 from tests.service.helpers import YAML, row_counts, sweep_yaml
 
 JSON = {"content-type": "application/json"}
@@ -180,3 +181,41 @@ def test_database_outage_answers_503_on_data_endpoints(tmp_path):
             assert response.status_code == 503, (path, response.text)
             assert response.headers["retry-after"] == str(RETRY_AFTER_S)
         assert client.get("/health").status_code == 200
+
+
+# -- body-parse errors on every JSON route -------------------------------------------------------
+JSON_ROUTES = ["/users", "/users/{admin}/tokens", "/fits", "/sweeps"]
+
+
+def _chunks(size: int) -> Iterator[bytes]:
+    """A body streamed without Content-Length (chunked), so only the streaming limit sees its size."""
+    yield b'{"name": "'
+    for _ in range(size // 10_000):
+        yield b"x" * 10_000
+    yield b'"}'
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)  # refused before the database is asked
+@pytest.mark.parametrize("path", JSON_ROUTES)
+def test_oversized_chunked_body_is_413(client, members, path):
+    response = client.post(path.format(admin=members["admin"].id), content=_chunks(API_LIMITS["max_body_bytes"] * 2),
+                           headers={**members["admin"].headers, **JSON})
+    _refused(response, 413, ["body"])
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+@pytest.mark.parametrize("path", JSON_ROUTES)
+@pytest.mark.parametrize(("body", "word"), [
+    (b'{"name": "\xff\xfe"}', "UTF-8"),
+    (b"[" * 1_000 + b"]" * 1_000, "nested"),
+    (b"[" * 20_000 + b"]" * 20_000, "nested"),  # deeper than json.loads can recurse
+    (b'{"label": ' + b'{"a": ' * 70 + b"1" + b"}" * 71, "nested"),
+])
+def test_unreadable_json_body_is_422_at_the_body(client, app, members, path, body, word):
+    before = row_counts(app.state.db)
+    response = client.post(path.format(admin=members["admin"].id), content=body,
+                           headers={**members["admin"].headers, **JSON})
+    _refused(response, 422, ["body"])
+    message = response.json()["detail"][0]["msg"]
+    assert word in message or (word == "nested" and "recursion" in message), message  # sweeps say "recursion"
+    assert row_counts(app.state.db) == before

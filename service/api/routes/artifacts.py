@@ -12,10 +12,11 @@ from fastapi.responses import FileResponse
 
 from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, SettingsDep
 from service.api.errors import Conflict, NotFound
+from service.api.limits import CheckedBodyRoute
 from service.api.schemas import ArtifactOut, Page
 from service.tables import Artifact, RunJob
 
-router = APIRouter(tags=["artifacts"])
+router = APIRouter(tags=["artifacts"], route_class=CheckedBodyRoute)
 
 
 @router.get("/artifacts", response_model=Page[ArtifactOut])

@@ -17,11 +17,12 @@ from pydantic import BaseModel, Field
 from service import fits
 from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, OptionalId, SessionDep, SettingsDep
 from service.api.errors import Conflict, NotFound
+from service.api.limits import CheckedBodyRoute
 from service.api.routes.artifacts import local_path
 from service.api.schemas import Page
 from service.tables import Fit, Sweep
 
-router = APIRouter(tags=["fits"])
+router = APIRouter(tags=["fits"], route_class=CheckedBodyRoute)
 
 PNG = "image/png"
 

@@ -7,9 +7,10 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import SQLAlchemyError
 
 from service.api.deps import DatabaseDep
+from service.api.limits import CheckedBodyRoute
 from service.db import current_revision, head_revision
 
-router = APIRouter(tags=["health"])
+router = APIRouter(tags=["health"], route_class=CheckedBodyRoute)
 
 
 @router.get("/health")

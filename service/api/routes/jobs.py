@@ -11,11 +11,12 @@ from fastapi.responses import PlainTextResponse
 from service import auth, control, reads
 from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep
 from service.api.errors import NotFound
+from service.api.limits import CheckedBodyRoute
 from service.api.schemas import JobDetail, JobSummary, Outcome, Page
 from service.tables import Job
 from service.jobs.states import JobStatus, Stage
 
-router = APIRouter(tags=["jobs"])
+router = APIRouter(tags=["jobs"], route_class=CheckedBodyRoute)
 
 
 @router.get("/jobs", response_model=Page[JobSummary])

@@ -10,11 +10,12 @@ from fastapi import APIRouter, Query, Request
 from service import auth, control, reads
 from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, wake_services
 from service.api.errors import NotFound
+from service.api.limits import CheckedBodyRoute
 from service.api.schemas import MetricOut, Outcome, Page, RunDetail, RunOut
 from service.tables import ExperimentSpecRecord, Job, Metric, Run, RunJob, User
 from service.jobs.states import RunStatus
 
-router = APIRouter(tags=["runs"])
+router = APIRouter(tags=["runs"], route_class=CheckedBodyRoute)
 
 MAX_FILTERS = 20
 

@@ -13,11 +13,12 @@ from hjepa_core.configs.sweep import SweepSpec
 from service import auth, control, reads
 from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep, wake_services
 from service.api.errors import NotFound, UnsupportedMediaType
+from service.api.limits import CheckedBodyRoute
 from service.api.schemas import Outcome, Page, SweepCreated, SweepDetail, SweepOut
 from service.tables import IDEMPOTENCY_KEY_LENGTH, Sweep, User
 from service.sweeps import StoredSweep, check_declared_size, request_hash, submit_sweep
 
-router = APIRouter(tags=["sweeps"])
+router = APIRouter(tags=["sweeps"], route_class=CheckedBodyRoute)
 
 JSON_TYPES = {"application/json"}
 YAML_TYPES = {"application/yaml", "application/x-yaml", "text/yaml", "text/x-yaml"}

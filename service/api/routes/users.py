@@ -8,10 +8,11 @@ from fastapi import APIRouter, Response, status
 from service import auth
 from service.api.deps import AdminUser, CurrentUser, IdPath, SessionDep
 from service.api.errors import Conflict, NotFound
+from service.api.limits import CheckedBodyRoute
 from service.api.schemas import TokenCreate, TokenCreated, TokenOut, UserCreate, UserOut
 from service.tables import ApiToken, User, utcnow
 
-router = APIRouter(tags=["users"])
+router = APIRouter(tags=["users"], route_class=CheckedBodyRoute)
 
 
 @router.get("/users/me", response_model=UserOut)
