@@ -104,7 +104,9 @@ def live_runs(session: Session, owner_id: int) -> int:
 
 def check_quota(session: Session, owner: User, new_runs: int, quota: int) -> None:
     # Lock the member's row: two concurrent submissions of one member are counted one after the other.
-    session.execute(sa.select(User.id).where(User.id == owner.id).with_for_update())
+    # FOR NO KEY UPDATE, not FOR UPDATE: the latter conflicts with the KEY SHARE lock a foreign-key
+    # check takes, and two members' submissions deadlocked on each other's users row (issue 18).
+    session.execute(sa.select(User.id).where(User.id == owner.id).with_for_update(key_share=True))
     held = live_runs(session, owner.id)
     if held + new_runs > quota:
         raise QuotaExceeded(f"grid x seeds: {new_runs} new runs would bring {owner.name!r} to {held + new_runs} "
@@ -247,15 +249,20 @@ def submit_sweep(db: Database, owner: User, spec: SweepSpec, settings: Settings,
         if earlier is not None:
             return earlier
     plan = plan_sweep(spec)  # slow part first, outside the write transaction
+
+    def store(session: Session) -> StoredSweep:
+        if idempotency_key is not None:
+            earlier = find_idempotent(session, owner, idempotency_key, body_hash or "")
+            if earlier is not None:
+                return earlier
+        check_quota(session, owner, len(plan.runs), settings.owner_quota_runs)
+        return store_sweep(session, owner, plan, max_attempts=settings.max_attempts,
+                           idempotency_key=idempotency_key, body_hash=body_hash)
+
     try:
-        with db.write() as session:
-            if idempotency_key is not None:
-                earlier = find_idempotent(session, owner, idempotency_key, body_hash or "")
-                if earlier is not None:
-                    return earlier
-            check_quota(session, owner, len(plan.runs), settings.owner_quota_runs)
-            return store_sweep(session, owner, plan, max_attempts=settings.max_attempts,
-                               idempotency_key=idempotency_key, body_hash=body_hash)
+        # the whole transaction is repeated if PostgreSQL picks it as a deadlock victim: reviving
+        # shared jobs locks rows that other members' submissions lock too, in no common order
+        return db.transact(store)
     except IntegrityError:
         if idempotency_key is None:
             raise

@@ -3,7 +3,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import socket
+import threading
+import time
+from collections.abc import Iterator
 from datetime import datetime, timedelta
+
+import uvicorn
 
 from hjepa_core.configs.stages import Resources, StageSpec
 from service import auth
@@ -67,3 +74,22 @@ def row_counts(db: Database) -> dict[str, int]:
 
     with db.read() as session:
         return {t.name: session.scalar(sa.select(sa.func.count()).select_from(t)) for t in Base.metadata.sorted_tables}
+
+
+@contextlib.contextmanager
+def served(app) -> Iterator[int]:
+    """The app behind a real uvicorn on a free port (keep-alive is the server's, not TestClient's)."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, lifespan="off", log_level="critical"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.02)
+    try:
+        yield port
+    finally:
+        server.should_exit = True
+        thread.join(10)

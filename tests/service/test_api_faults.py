@@ -3,22 +3,17 @@ databases, and writes nothing."""
 
 from __future__ import annotations
 
-import contextlib
 import http.client
 import json
-import socket
-import threading
-import time
 from collections.abc import Iterator
 
 import pytest
-import uvicorn
 from sqlalchemy import exc as sa_exc
 
 from service.api.errors import RETRY_AFTER_S
 
 from tests.service.conftest import API_LIMITS
-from tests.service.helpers import YAML, row_counts, sweep_yaml
+from tests.service.helpers import YAML, row_counts, served, sweep_yaml
 
 JSON = {"content-type": "application/json"}
 SWEEP = {"name": "s", "base": {"task": "reach"}, "seeds": [0]}
@@ -117,25 +112,6 @@ def test_finite_spec_filter_still_matches(client, members):
 
 
 # -- unexpected errors and database outages ------------------------------------------------------
-@contextlib.contextmanager
-def _served(app) -> Iterator[int]:
-    """The app behind a real uvicorn on a free port (keep-alive is the server's, not TestClient's)."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, lifespan="off", log_level="critical"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 10
-    while not server.started and time.monotonic() < deadline:
-        time.sleep(0.02)
-    try:
-        yield port
-    finally:
-        server.should_exit = True
-        thread.join(10)
-
-
 def _broken(app, error: Exception) -> None:
     def boom() -> None:
         raise error
@@ -146,7 +122,7 @@ def _broken(app, error: Exception) -> None:
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)  # nothing here depends on the database
 def test_an_unexpected_error_is_a_json_500_and_the_connection_survives(app, members):
     _broken(app, RuntimeError("token=secret"))
-    with _served(app) as port:
+    with served(app) as port:
         connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
         connection.request("GET", "/boom")
         first = connection.getresponse()

@@ -9,7 +9,7 @@ from fastapi import APIRouter
 from fastapi.responses import PlainTextResponse
 
 from service import auth, control, reads
-from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep
+from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, OptionalId, SessionDep
 from service.api.errors import NotFound
 from service.api.limits import CheckedBodyRoute
 from service.api.schemas import JobDetail, JobSummary, Outcome, Page
@@ -48,14 +48,15 @@ def job_log(job_id: IdPath, _: CurrentUser, session: SessionDep) -> str:
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=Outcome)
-def cancel_job(job_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+def cancel_job(job_id: IdPath, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     """Cancel a job and what waits on it. Members may cancel only work that no other
     member's live run needs; admins may cancel anything."""
-    job = _job(session, job_id)
-    if not user.is_admin:
-        owners = control.live_run_owners(session, job.id) or {job.owner_id}
-        if owners != {user.id}:
-            raise auth.PermissionDenied("this job is needed by another member's runs")
-    outcome = control.cancel_job(session, job)
-    session.commit()
-    return outcome
+    def cancel(session) -> control.Outcome:  # repeated whole if it is a deadlock victim
+        job = _job(session, job_id)
+        if not user.is_admin:
+            owners = control.live_run_owners(session, job.id) or {job.owner_id}
+            if owners != {user.id}:
+                raise auth.PermissionDenied("this job is needed by another member's runs")
+        return control.cancel_job(session, job)
+
+    return db.transact(cancel)

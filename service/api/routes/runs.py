@@ -8,7 +8,7 @@ import sqlalchemy as sa
 from fastapi import APIRouter, Query, Request
 
 from service import auth, control, reads
-from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, wake_services
+from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, OptionalId, SessionDep, wake_services
 from service.api.errors import NotFound
 from service.api.limits import CheckedBodyRoute
 from service.api.schemas import MetricOut, Outcome, Page, RunDetail, RunOut
@@ -69,20 +69,24 @@ def run_metrics(run_id: IdPath, _: CurrentUser, session: SessionDep,
     return list(session.scalars(query.order_by(Metric.key, Metric.step)))
 
 
+# Both change shared jobs: `db.transact` repeats the transaction if it is a deadlock victim.
 @router.post("/runs/{run_id}/cancel", response_model=Outcome)
-def cancel_run(run_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
-    run = _run(session, run_id)
-    auth.require_owner(user, run.owner_id, "this run")
-    outcome = control.cancel_runs(session, [run.id])
-    session.commit()
-    return outcome
+def cancel_run(run_id: IdPath, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
+    def cancel(session) -> control.Outcome:
+        run = _run(session, run_id)
+        auth.require_owner(user, run.owner_id, "this run")
+        return control.cancel_runs(session, [run.id])
+
+    return db.transact(cancel)
 
 
 @router.post("/runs/{run_id}/retry", response_model=Outcome)
-def retry_run(run_id: IdPath, request: Request, user: CurrentUser, session: SessionDep) -> control.Outcome:
-    run = _run(session, run_id)
-    auth.require_owner(user, run.owner_id, "this run")
-    outcome = control.retry_failed(session, [run.id])
-    session.commit()
+def retry_run(run_id: IdPath, request: Request, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
+    def retry(session) -> control.Outcome:
+        run = _run(session, run_id)
+        auth.require_owner(user, run.owner_id, "this run")
+        return control.retry_failed(session, [run.id])
+
+    outcome = db.transact(retry)
     wake_services(request)
     return outcome

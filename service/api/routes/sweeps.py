@@ -111,22 +111,27 @@ def get_sweep(sweep_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str
     return {**reads.sweep_dict(sweep, owner, runs), "spec": sweep.spec, "jobs": reads.job_counts(session, sweep.id)}
 
 
+# Cancel and retry change shared jobs that other members' submissions lock too: each runs in
+# `db.transact`, which repeats the whole transaction if PostgreSQL aborts it as a deadlock victim.
 @router.post("/sweeps/{sweep_id}/cancel", response_model=Outcome)
-def cancel_sweep(sweep_id: IdPath, user: CurrentUser, session: SessionDep) -> control.Outcome:
+def cancel_sweep(sweep_id: IdPath, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     """Cancel every unfinished run; work that another member's live run needs keeps going."""
-    sweep = _sweep(session, sweep_id)
-    auth.require_owner(user, sweep.owner_id, "this sweep")
-    outcome = control.cancel_sweep(session, sweep)
-    session.commit()
-    return outcome
+    def cancel(session) -> control.Outcome:
+        sweep = _sweep(session, sweep_id)
+        auth.require_owner(user, sweep.owner_id, "this sweep")
+        return control.cancel_sweep(session, sweep)
+
+    return db.transact(cancel)
 
 
 @router.post("/sweeps/{sweep_id}/retry-failed", response_model=Outcome)
-def retry_failed(sweep_id: IdPath, request: Request, user: CurrentUser, session: SessionDep) -> control.Outcome:
+def retry_failed(sweep_id: IdPath, request: Request, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     """Re-queue only the failed runs (their failed jobs and what waited on them)."""
-    sweep = _sweep(session, sweep_id)
-    auth.require_owner(user, sweep.owner_id, "this sweep")
-    outcome = control.retry_sweep(session, sweep)
-    session.commit()
+    def retry(session) -> control.Outcome:
+        sweep = _sweep(session, sweep_id)
+        auth.require_owner(user, sweep.owner_id, "this sweep")
+        return control.retry_sweep(session, sweep)
+
+    outcome = db.transact(retry)
     wake_services(request)
     return outcome
