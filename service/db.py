@@ -36,6 +36,11 @@ def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
+def display_url(url: str) -> str:
+    """The URL with its password masked, for messages: stderr ends up in shell history and CI logs."""
+    return make_url(url).render_as_string(hide_password=True)
+
+
 def make_engine(url: str, **kwargs) -> Engine:
     if not is_sqlite(url):
         return sa.create_engine(url, pool_pre_ping=True, pool_size=POOL_SIZE, max_overflow=2 * POOL_SIZE, **kwargs)

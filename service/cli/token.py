@@ -19,6 +19,7 @@ import argparse
 import sys
 
 from service.client import ApiError, Client
+from service.db import display_url
 from service.settings import Settings
 
 
@@ -80,7 +81,7 @@ def run(args: argparse.Namespace, client: Client | None = None, settings: Settin
     if args.action == "create" and args.admin and client is None and settings.token is None:
         token = bootstrap_admin(settings, args.name, args.label)
         if token is not None:
-            print(f"bootstrapped admin {args.name!r} in {settings.database_url}", file=sys.stderr)
+            print(f"bootstrapped admin {args.name!r} in {display_url(settings.database_url)}", file=sys.stderr)
             print(token)
             return 0
         print("an admin exists already: set HJEPA_TOKEN to an admin's token to create more", file=sys.stderr)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
 from service.api.main import create_app
@@ -72,3 +73,20 @@ def test_token_bootstrap_creates_the_first_admin_directly_then_only_once(tmp_pat
         assert carol.me()["name"] == "carol" and not carol.me()["is_admin"]
         assert cli(["token", "list", "carol"], carol, settings=settings) == 0
         assert "laptop" in capsys.readouterr().out
+
+
+def test_token_bootstrap_masks_the_database_password(pg_url, capsys, tmp_path):
+    from service.tables import Base
+
+    engine = sa.create_engine(pg_url, poolclass=sa.pool.NullPool)
+    with engine.begin() as conn:  # an empty database, so the bootstrap creates the first admin
+        for table in reversed(Base.metadata.sorted_tables):
+            conn.execute(table.delete())
+    engine.dispose()
+    with_password = pg_url.replace("postgres@", "postgres:s3cret-pw@")  # trust auth ignores it
+    settings = Settings(data_dir=tmp_path, database_url=with_password, _env_file=None)
+    assert cli(["token", "create", "--admin", "root"], settings=settings) == 0
+    captured = capsys.readouterr()
+    assert captured.out.strip().startswith("hjp_")
+    assert "s3cret-pw" not in captured.err + captured.out
+    assert "postgres:***@127.0.0.1" in captured.err
