@@ -140,6 +140,11 @@ class ArtifactOut(Out):
     created_at: datetime
 
 
+class ArtifactFile(BaseModel):
+    path: str = Field(description="relative to the artifact; pass it as ?file= to download it")
+    size_bytes: int
+
+
 class JobDetail(JobSummary):
     payload: dict[str, Any]
     result: dict[str, Any] | None

@@ -1,19 +1,25 @@
-"""Artifacts: metadata, and download of those stored on a local artifact root."""
+"""Artifacts: metadata, and download of those stored on a local artifact root.
+
+Most stage artifacts are directories (a dataset, a checkpoint): `GET /artifacts/{id}/files` lists
+the files inside one, and `GET /artifacts/{id}/download?file=PATH` serves one of them. Every path
+is resolved (symlinks too) and must stay inside the artifact, itself inside the artifact root.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 from urllib.parse import unquote, urlparse
 
 import sqlalchemy as sa
-from fastapi import APIRouter
+from fastapi import APIRouter, Query
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
 
 from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, SettingsDep
 from service.api.errors import Conflict, NotFound
 from service.api.limits import CheckedBodyRoute
-from service.api.schemas import ArtifactOut, Page
+from service.api.schemas import ArtifactFile, ArtifactOut, Page
 from service.tables import Artifact, RunJob
 
 router = APIRouter(tags=["artifacts"], route_class=CheckedBodyRoute)
@@ -56,14 +62,63 @@ def local_path(uri: str, root: Path | None) -> Path | None:
     return path if path.is_relative_to(root.resolve()) else None
 
 
-@router.get("/artifacts/{artifact_id}/download", response_class=FileResponse,
-            responses={409: {"description": "not on this server's local artifact root"}})
-def download_artifact(artifact_id: IdPath, _: CurrentUser, session: SessionDep, settings: SettingsDep) -> FileResponse:
-    artifact = _artifact(session, artifact_id)
-    path = local_path(artifact.uri, settings.artifact_dir)
+def _local(artifact: Artifact, root: Path | None) -> Path:
+    path = local_path(artifact.uri, root)
     if path is None:
         raise Conflict(("path", "artifact_id"), f"artifact {artifact.id} lives at {artifact.uri}, outside this "
                                                 f"server's artifact root; fetch it from there")
+    if not path.exists():
+        raise NotFound("file of artifact", artifact.id)
+    return path
+
+
+def _files(directory: Path) -> list[Path]:
+    """Regular files under `directory`, sorted; a symlink that leads outside it is left out."""
+    inside = directory.resolve()
+    return sorted(p for p in directory.rglob("*") if p.is_file() and p.resolve().is_relative_to(inside))
+
+
+def _file_in(directory: Path, name: str, artifact_id: int) -> Path:
+    """The file `name` (a relative path) inside `directory`, or a 404: nothing outside it is served."""
+    candidate = (directory / name).resolve()
+    if Path(name).is_absolute() or not candidate.is_relative_to(directory.resolve()) or not candidate.is_file():
+        raise NotFound(f"file {name!r} in artifact", artifact_id)
+    return candidate
+
+
+@router.get("/artifacts/{artifact_id}/files", response_model=Page[ArtifactFile],
+            responses={409: {"description": "not on this server's local artifact root"}})
+def artifact_files(artifact_id: IdPath, _: CurrentUser, session: SessionDep, settings: SettingsDep,
+                   limit: Limit = 1000, offset: Offset = 0) -> dict[str, Any]:
+    """The files of an artifact (a directory's, by relative path; a plain file lists itself)."""
+    path = _local(_artifact(session, artifact_id), settings.artifact_dir)
+    files = _files(path) if path.is_dir() else [path]
+    base = path if path.is_dir() else path.parent
+    items = [{"path": f.relative_to(base).as_posix(), "size_bytes": f.stat().st_size}
+             for f in files[offset:offset + limit]]
+    return {"items": items, "total": len(files), "limit": limit, "offset": offset}
+
+
+@router.get("/artifacts/{artifact_id}/download", response_class=FileResponse,
+            responses={404: {"description": "no such artifact, or no such file in it"},
+                       409: {"description": "not on this server's local artifact root"},
+                       422: {"description": "the artifact is a directory: name one of its files"}})
+def download_artifact(artifact_id: IdPath, _: CurrentUser, session: SessionDep, settings: SettingsDep,
+                      file: Annotated[str | None, Query(min_length=1, max_length=1024,
+                                                        description="a path from /artifacts/{id}/files")] = None,
+                      ) -> FileResponse:
+    """The artifact's file, or with `file`, one file of a directory artifact."""
+    artifact = _artifact(session, artifact_id)
+    path = _local(artifact, settings.artifact_dir)
+    if path.is_dir():
+        if file is None:
+            raise RequestValidationError([{"loc": ("query", "file"), "type": "missing",
+                                           "msg": f"artifact {artifact.id} is a directory: name one of its files "
+                                                  f"(GET /artifacts/{artifact.id}/files)"}])
+        target = _file_in(path, file, artifact.id)
+        return FileResponse(target, filename=target.name)
+    if file is not None and file != path.name:
+        raise NotFound(f"file {file!r} in artifact", artifact.id)
     if not path.is_file():
         raise NotFound("file of artifact", artifact.id)
     return FileResponse(path, filename=path.name, headers={"X-Checksum": artifact.checksum})
