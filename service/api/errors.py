@@ -158,3 +158,30 @@ class CatchAll:
             else:
                 log.exception("unhandled error on %s %s", scope["method"], scope["path"])
             await unexpected_response(error)(scope, receive, send)
+
+
+# Status codes any operation may answer, documented centrally so the schema matches behaviour:
+# every route checks its query string (422), authenticated routes read the database (401, 503).
+COMMON_ERRORS = {"422": "invalid input (`detail` names the field)"}
+AUTHENTICATED_ERRORS = {
+    "401": "no valid API token",
+    "403": "the token's member may not do this",
+    "404": "the resource does not exist",
+    "503": "the database is unavailable; retry after Retry-After seconds",
+}
+BODY_ERRORS = {"413": "body too large"}
+
+
+def document_errors(openapi: dict[str, Any]) -> dict[str, Any]:
+    """Add the status codes above to each operation of `openapi` that can answer them."""
+    for operations in openapi.get("paths", {}).values():
+        for operation in operations.values():
+            codes = dict(COMMON_ERRORS)
+            if operation.get("security"):
+                codes |= AUTHENTICATED_ERRORS
+            if "requestBody" in operation:
+                codes |= BODY_ERRORS
+            responses = operation.setdefault("responses", {})
+            for code, description in codes.items():
+                responses.setdefault(code, {"description": description})
+    return openapi

@@ -62,7 +62,7 @@ def create_app(settings: Settings | None = None, services: Sequence[BackgroundSe
 
     def openapi() -> dict:
         if app.openapi_schema is None:
-            app.openapi_schema = sweeps.add_sweep_spec_schema(FastAPI.openapi(app))
+            app.openapi_schema = errors.document_errors(sweeps.add_sweep_spec_schema(FastAPI.openapi(app)))
         return app.openapi_schema
 
     app.openapi = openapi

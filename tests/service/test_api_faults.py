@@ -195,3 +195,22 @@ def test_unreadable_json_body_is_422_at_the_body(client, app, members, path, bod
     message = response.json()["detail"][0]["msg"]
     assert word in message or (word == "nested" and "recursion" in message), message  # sweeps say "recursion"
     assert row_counts(app.state.db) == before
+
+
+# -- OpenAPI documents what every operation may answer -------------------------------------------
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_every_operation_documents_its_error_codes(client):
+    schema = client.get("/openapi.json").json()
+    for path, operations in schema["paths"].items():
+        for method, operation in operations.items():
+            codes = set(operation["responses"])
+            assert "422" in codes, (method, path)  # every route checks its query string
+            if operation.get("security"):
+                assert {"401", "403", "404", "503"} <= codes, (method, path, codes)
+            if "requestBody" in operation:
+                assert "413" in codes, (method, path)
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_health_documents_422_and_answers_it(client):
+    assert client.get("/health", params={"x": "\x00"}).status_code == 422
