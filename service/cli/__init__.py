@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+from importlib import metadata
 import os
 import sys
 
@@ -37,6 +38,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hjepa", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"hjepa {metadata.version('hjepa-lab')}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)

@@ -14,6 +14,8 @@ BAR_WIDTH = 30
 RUN_ORDER = ("succeeded", "running", "queued", "failed", "cancelled")
 JOB_ORDER = ("succeeded", "running", "leased", "queued", "blocked", "failed", "upstream_failed", "cancelled")
 
+DEFAULT_WATCH_SECONDS = 2.0  # `--watch` without a value
+
 
 def bar(done: int, total: int, width: int = BAR_WIDTH) -> str:
     filled = round(width * done / total) if total else 0
@@ -37,7 +39,10 @@ def render(sweep: dict) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sweep", type=int, help="sweep id")
-    parser.add_argument("--watch", type=float, metavar="SECONDS", help="refresh every SECONDS until every run ends")
+    parser.add_argument(
+        "--watch", type=float, nargs="?", const=DEFAULT_WATCH_SECONDS, metavar="SECONDS",
+        help=f"refresh every SECONDS (default {DEFAULT_WATCH_SECONDS:g}) until every run ends",
+    )
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
 
 
