@@ -17,19 +17,39 @@ DEFAULT_TIMEOUT_S = 60.0
 CONTENT_TYPES = {"yaml": "application/yaml", "json": "application/json"}
 
 
+UNREACHABLE = 0  # ApiError.status when no HTTP answer came back
+HINTS = {  # what a user can do about an answer
+    UNREACHABLE: "start the API with `hjepa serve`, or point HJEPA_API_URL (or --api-url) at it",
+    401: "set HJEPA_TOKEN to a token (`hjepa token create --admin NAME` makes the first one)",
+    403: "this needs another member's or an admin's token",
+}
+TRANSPORT_PREFIXES = ("body", "query", "path")  # FastAPI's location roots: not part of the field name
+
+
 class ApiError(Exception):
-    """The API refused a request; the message lists every problem it named."""
+    """The API refused a request, or could not be reached; the message lists every problem it named and
+    says what to do where that is known."""
 
     def __init__(self, status: int, detail: Any):
         self.status = status
         self.detail = detail
-        super().__init__(f"HTTP {status}: {format_detail(detail)}")
+        message = format_detail(detail) if status == UNREACHABLE else f"HTTP {status}: {format_detail(detail)}"
+        hint = HINTS.get(status)
+        super().__init__(f"{message} ({hint})" if hint else message)
 
 
 def format_detail(detail: Any) -> str:
     if isinstance(detail, list):
-        return "; ".join(f"{'.'.join(map(str, d.get('loc', [])))}: {d.get('msg')}" for d in detail)
+        return "; ".join(f"{field_name(d.get('loc', []))}: {d.get('msg')}" for d in detail)
     return str(detail)
+
+
+def field_name(location: list[Any]) -> str:
+    """`["body", "base", "task"]` -> `base.task`: the field as the user wrote it."""
+    parts = list(location)
+    if len(parts) > 1 and parts[0] in TRANSPORT_PREFIXES:
+        parts = parts[1:]
+    return ".".join(map(str, parts))
 
 
 class Client:
@@ -58,7 +78,7 @@ class Client:
         try:
             response = self.http.request(method, path, headers=headers, **kwargs)
         except httpx.TransportError as error:
-            raise ApiError(0, f"cannot reach the API at {self.http.base_url}: {error}") from None
+            raise ApiError(UNREACHABLE, f"cannot reach the API at {self.http.base_url}: {error}") from None
         if response.status_code >= 400:
             try:
                 detail = response.json().get("detail", response.text)
