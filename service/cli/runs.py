@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from service.cli.pages import add_page_arguments, footer
 from service.client import ApiError, Client
 
 
@@ -17,10 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="spec field equals value, e.g. model.preset=nano (repeatable)")
     parser.add_argument("--metric", action="append", default=[], metavar="KEY>=NUMBER",
                         help="latest metric value passes a threshold, e.g. success_rate>=0.5 (repeatable)")
-    parser.add_argument("--limit", type=int, default=50)
-    parser.add_argument("--offset", type=int, default=0)
-    parser.add_argument("--json", action="store_true", help="print the page as JSON")
-    parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
+    add_page_arguments(parser)
 
 
 def table(items: list[dict]) -> str:
@@ -46,6 +44,5 @@ def run(args: argparse.Namespace, client: Client | None = None) -> int:
         print(json.dumps(page))
     else:
         print(table(page["items"]))
-        shown = len(page["items"])
-        print(f"{shown} of {page['total']} runs" + (f" (from {page['offset']})" if page["offset"] else ""))
+        print(footer(page, "runs"))
     return 0

@@ -1,0 +1,18 @@
+"""What the list commands (`hjepa runs`, `hjepa sweeps`) share: paging flags and the page footer."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_page_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--limit", type=int, default=50, help="at most this many rows")
+    parser.add_argument("--offset", type=int, default=0, help="skip this many rows first")
+    parser.add_argument("--json", action="store_true", help="print the page as JSON")
+    parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
+
+
+def footer(page: dict[str, Any], noun: str) -> str:
+    """`3 of 40 runs (from 10)`."""
+    return f"{len(page['items'])} of {page['total']} {noun}" + (f" (from {page['offset']})" if page["offset"] else "")

@@ -1,0 +1,41 @@
+"""`hjepa sweeps`: list sweeps, newest first, with their runs per status."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from service.cli.pages import add_page_arguments, footer
+from service.client import ApiError, Client
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--owner", help="only this member's sweeps")
+    add_page_arguments(parser)
+
+
+def table(items: list[dict]) -> str:
+    header = f"{'sweep':>6} {'owner':<10} {'created':<19} {'name':<28} runs"
+    rows = []
+    for sweep in items:
+        runs = " ".join(f"{status}={count}" for status, count in sorted(sweep["runs"].items()) if count)
+        cancelled = " (cancelled)" if sweep["cancelled_at"] else ""
+        rows.append(f"{sweep['id']:>6} {sweep['owner']:<10} {sweep['created_at'][:19]:<19} {sweep['name'][:28]:<28} "
+                    f"{runs or '-'}{cancelled}")
+    return "\n".join([header, *rows])
+
+
+def run(args: argparse.Namespace, client: Client | None = None) -> int:
+    client = client or Client.from_settings(api_url=args.api_url)
+    try:
+        page = client.sweeps(owner=args.owner, limit=args.limit, offset=args.offset)
+    except ApiError as error:
+        print(f"hjepa sweeps: {error}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(page))
+    else:
+        print(table(page["items"]))
+        print(footer(page, "sweeps"))
+    return 0
