@@ -1,10 +1,19 @@
-"""`hjepa runs`: list runs, filtered by sweep, status, spec fields and metric thresholds."""
+"""`hjepa runs`: list runs, filtered by sweep, status, spec fields and metric thresholds.
+
+`--columns` picks what each row shows, by name: a run field (id, sweep_id, owner, status, seed), a
+grid parameter (model.preset) or a metric (success_rate). `--csv` writes the page as CSV, the table
+`hjepa fit --csv` reads:
+
+    hjepa runs --sweep 1 --limit 1000 --csv --columns params,trajectories,model.levels,success_rate > runs.csv
+"""
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
+from typing import Any
 
 from service.cli.pages import add_page_arguments, footer
 from service.client import ApiError, Client
@@ -18,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="spec field equals value, e.g. model.preset=nano (repeatable)")
     parser.add_argument("--metric", action="append", default=[], metavar="KEY>=NUMBER",
                         help="latest metric value passes a threshold, e.g. success_rate>=0.5 (repeatable)")
+    parser.add_argument("--columns", type=lambda text: [c.strip() for c in text.split(",") if c.strip()],
+                        metavar="A,B,...", help="show these run fields, grid parameters or metrics, by name")
+    parser.add_argument("--csv", action="store_true", help="write the page as CSV (header row first)")
     add_page_arguments(parser)
 
 
@@ -32,6 +44,38 @@ def table(items: list[dict]) -> str:
     return "\n".join([header, *rows])
 
 
+RUN_FIELDS = ("id", "sweep_id", "owner", "status", "seed")
+
+
+def cell(run: dict[str, Any], column: str) -> Any:
+    """A run's value for `column`: a run field, else a grid parameter, else a metric ('' if it has none)."""
+    if column in RUN_FIELDS:
+        return run[column]
+    if column in run["params"]:
+        return run["params"][column]
+    return run["metrics"].get(column, "")
+
+
+def default_columns(items: list[dict]) -> list[str]:
+    params = sorted({k for r in items for k in r["params"]})
+    metrics = sorted({k for r in items for k in r["metrics"]})
+    return [*RUN_FIELDS, *params, *metrics]
+
+
+def write_csv(items: list[dict], columns: list[str]) -> None:
+    writer = csv.writer(sys.stdout)
+    writer.writerow(columns)
+    writer.writerows([cell(r, c) for c in columns] for r in items)
+
+
+def column_table(items: list[dict], columns: list[str]) -> str:
+    def text(value: Any) -> str:
+        return f"{value:.4g}" if isinstance(value, float) else str(value)
+    rows = [columns, *([text(cell(r, c)) for c in columns] for r in items)]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(columns))]
+    return "\n".join("  ".join(v.ljust(w) for v, w in zip(row, widths)).rstrip() for row in rows)
+
+
 def run(args: argparse.Namespace, client: Client | None = None) -> int:
     client = client or Client.from_settings(api_url=args.api_url)
     try:
@@ -40,9 +84,14 @@ def run(args: argparse.Namespace, client: Client | None = None) -> int:
     except ApiError as error:
         print(f"hjepa runs: {error}", file=sys.stderr)
         return 1
+    items = page["items"]
     if args.json:
         print(json.dumps(page))
+    elif args.csv:
+        write_csv(items, args.columns or default_columns(items))
+        if len(items) < page["total"]:
+            print(f"hjepa runs: {footer(page, 'runs')}; raise --limit for the rest", file=sys.stderr)
     else:
-        print(table(page["items"]))
+        print(column_table(items, args.columns) if args.columns else table(items))
         print(footer(page, "runs"))
     return 0

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 
+from service.jobs.run_records import record_metrics
 from tests.service.helpers import sweep_yaml
 from tests.service.test_cli import as_alice, cli  # noqa: F401 (as_alice is a fixture)
 
@@ -36,3 +39,33 @@ def test_logs_prints_a_job_log_and_names_a_missing_job(as_alice, tmp_path, capsy
 
     assert cli(["logs", "999999"], as_alice) == 1
     assert "HTTP 404" in capsys.readouterr().err
+
+
+def test_runs_csv_with_columns_is_the_table_fit_csv_reads(db, as_alice, tmp_path, capsys):  # noqa: F811
+    spec = tmp_path / "sweep.yaml"
+    spec.write_text(sweep_yaml("csv", grid="{data.fraction: [0.5, 1.0]}", seeds="[0]"))
+    assert cli(["submit", str(spec), "--json"], as_alice) == 0
+    created = json.loads(capsys.readouterr().out)
+    first, second = created["run_ids"]
+    with db.write() as session:
+        record_metrics(session, [first], {"success_rate": 0.25, "trajectories": 50.0}, step=1)
+
+    columns = "id,data.fraction,trajectories,success_rate"
+    assert cli(["runs", "--sweep", str(created["sweep_id"]), "--csv", "--columns", columns], as_alice) == 0
+    captured = capsys.readouterr()
+    rows = list(csv.DictReader(io.StringIO(captured.out)))
+    assert captured.err == ""  # the whole sweep fits in one page
+    by_id = {int(r["id"]): r for r in rows}
+    assert set(by_id) == {first, second} and list(rows[0]) == columns.split(",")
+    assert by_id[first]["success_rate"] == "0.25" and by_id[first]["trajectories"] == "50.0"
+    assert by_id[second]["success_rate"] == ""  # no metric yet: an empty cell, not a crash
+    assert {r["data.fraction"] for r in rows} == {"0.5", "1.0"}
+
+    assert cli(["runs", "--sweep", str(created["sweep_id"]), "--columns", "id,success_rate"], as_alice) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split() == ["id", "success_rate"] and "0.25" in "\n".join(table)
+
+    assert cli(["runs", "--sweep", str(created["sweep_id"]), "--csv", "--limit", "1"], as_alice) == 0
+    captured = capsys.readouterr()
+    assert len(list(csv.reader(io.StringIO(captured.out)))) == 2  # header + one row
+    assert "raise --limit" in captured.err

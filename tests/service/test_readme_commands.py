@@ -34,7 +34,9 @@ def test_the_readme_shows_commands():
 
 @pytest.mark.parametrize("command", readme_commands())
 def test_a_readme_command_parses_as_written(command):
-    argv = [PLACEHOLDERS.get(word, word) for word in shlex.split(command)[1:]]
+    words = shlex.split(command)
+    words = words[: words.index(">")] if ">" in words else words  # a shell redirection is not an argument
+    argv = [PLACEHOLDERS.get(word, word) for word in words[1:]]
     args = build_parser(argv[0]).parse_args(argv)  # argparse exits (a test failure) on a bad line
     assert callable(args._run)
 
