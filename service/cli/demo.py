@@ -5,7 +5,8 @@ database, a local MLflow store and the artifact folder; Ray runs locally. The de
 
 1. migrates the database, starts a local Ray and serves the real API (uvicorn on a free port of
    127.0.0.1) with the scheduler beside it, exactly as `hjepa serve` composes them;
-2. creates the member `demo` and a token, and submits the shipped sweeps (`examples/demo_sweep.yaml`,
+2. creates the member `demo` and a token (kept in DATA_DIR/demo-token, readable by its owner only,
+   never printed), and submits the shipped sweeps (`examples/demo_sweep.yaml`,
    `demo_sweep_flat.yaml`, `demo_sweep_levels3.yaml`: Reach over model sizes, data fractions and one,
    two and three levels) over HTTP, each under an Idempotency-Key, so running the demo again on the
    same data dir shows the same sweeps instead of repeating them;
@@ -13,7 +14,8 @@ database, a local MLflow store and the artifact folder; Ray runs locally. The de
 4. prints a results table (success per cell, mean ± σ over seeds), asks the service for the fit of
    the scaling law (Eq. 15, `POST /fits`) over the demo's runs of the first sweep's task with factors
    P (trainable parameters of the model the run trained), D (trajectories it trained on) and L
-   (levels), and prints the command that opens the MLflow UI on the runs. The table and the fit read
+   (levels), and ends with the next steps as commands to copy: the MLflow UI on the runs, the CLI on
+   the same data dir, one's own sweep. The table and the fit read
    P, D and L the same way (`service.fits.factor_value`: as the train stage reported them).
 
 The demo is a list of steps (`STEPS`) run in order over one shared `DemoContext`.
@@ -25,6 +27,7 @@ import argparse
 import functools
 import hashlib
 import json
+import os
 import socket
 import sys
 import threading
@@ -41,6 +44,8 @@ from hjepa_core.configs.sweep import SweepSpec
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 DEMO_SWEEPS = ("demo_sweep.yaml", "demo_sweep_flat.yaml", "demo_sweep_levels3.yaml")
 DEMO_MEMBER = "demo"
+TOKEN_FILE = "demo-token"  # in the data dir, readable by its owner only
+MLFLOW_UI_PORT = 5000  # mlflow ui's own default
 FIT_FACTORS = ("P", "D", "L")
 DEFAULT_TIMEOUT_S = 3600.0
 POLL_S = 1.0
@@ -132,8 +137,9 @@ def start_service(ctx: DemoContext) -> None:
     url, stop = serve_in_thread(app)
     ctx.services.append(stop)
     ctx.client = Client(url, token)
+    token_file = write_token_file(settings.data_dir, token)
     print(f"API at {url} (member {DEMO_MEMBER!r}; while the demo runs: "
-          f"HJEPA_API_URL={url} HJEPA_TOKEN={token} hjepa status SWEEP)")
+          f"HJEPA_API_URL={url} HJEPA_TOKEN=$(cat {token_file}) hjepa status SWEEP)")
 
 
 def submit_sweeps(ctx: DemoContext) -> None:
@@ -231,21 +237,43 @@ def _number(value: float | None) -> str:
     return "-" if value is None else f"{value:.3g}"
 
 
-def show_mlflow(ctx: DemoContext) -> None:
+def show_next_steps(ctx: DemoContext) -> None:
+    """What to do next, as commands to copy: the MLflow UI, the results through the CLI, one's own sweep."""
     from workers.tracking import experiment_name
     from workers.uris import absolute_uri
 
+    data_dir = ctx.settings.data_dir.resolve()
     experiments = ", ".join(experiment_name(i) for i in ctx.sweep_ids)
-    print(f"\nMLflow: every run with its params, curves, metrics and rollout GIFs (experiments {experiments}):")
-    print(f"  mlflow ui --backend-store-uri {absolute_uri(ctx.settings.mlflow_tracking_uri)}")
+    first = ctx.sweep_ids[0] if ctx.sweep_ids else 1
+    print(f"\nnext steps (the demo's data dir: {data_dir})")
+    print(f"  browse every run (params, curves, metrics, rollout GIFs; experiments {experiments}) in MLflow:")
+    print(f"    mlflow ui --backend-store-uri {absolute_uri(ctx.settings.mlflow_tracking_uri)} --port {MLFLOW_UI_PORT}")
+    print(f"    then open http://127.0.0.1:{MLFLOW_UI_PORT}")
+    print("  keep querying the results: serve the same data dir, and in another shell use the demo's token:")
+    print(f"    HJEPA_DATA_DIR={data_dir} hjepa serve")
+    print(f"    export HJEPA_TOKEN=$(cat {data_dir / TOKEN_FILE})")
+    print(f"    hjepa sweeps ; hjepa runs --sweep {first} --columns id,model.preset,data.fraction,success_rate")
+    print("  run your own sweep the same way (examples/demo_sweep.yaml is a template):")
+    print("    hjepa demo --sweep MY_SWEEP.yaml")
     print(f"demo finished in {time.monotonic() - ctx.started:.0f} s")
 
 
 STEPS: list[Callable[[DemoContext], None]] = [describe_sizing, start_service, submit_sweeps, watch_progress,
-                                              show_results, fit_scaling, show_mlflow]
+                                              show_results, fit_scaling, show_next_steps]
 
 
 # -- helpers -------------------------------------------------------------------------------------
+
+def write_token_file(data_dir: Path, token: str) -> Path:
+    """Keep the demo member's token in a file only its owner can read, so that no output shows it."""
+    path = data_dir.resolve() / TOKEN_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as out:
+        out.write(token + "\n")
+    path.chmod(0o600)  # also when the file existed with looser permissions
+    return path
+
 
 def demo_token(db) -> str:
     """A fresh token of the demo member (created on first use)."""

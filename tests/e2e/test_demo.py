@@ -54,7 +54,15 @@ def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_p
         assert re.search(rf"^  {name}\s", fit, re.MULTILINE), name
     assert re.search(r"R² (-?\d\.\d{3}|-) over 8 runs", fit)
     mlflow_db = (tmp_path / "data" / "mlflow.db").resolve()
-    assert f"mlflow ui --backend-store-uri sqlite:///{mlflow_db}" in out
+    assert f"mlflow ui --backend-store-uri sqlite:///{mlflow_db} --port 5000" in out
+    token_file = (tmp_path / "data" / "demo-token").resolve()
+    token = token_file.read_text().strip()
+    assert token and token not in out  # the token is in a file only its owner reads, never on screen
+    assert token_file.stat().st_mode & 0o777 == 0o600
+    next_steps = out.split("next steps")[1]
+    for command in (f"HJEPA_DATA_DIR={(tmp_path / 'data').resolve()} hjepa serve", f"export HJEPA_TOKEN=$(cat {token_file})",
+                    "hjepa runs --sweep 1 --columns", "hjepa demo --sweep MY_SWEEP.yaml"):
+        assert command in next_steps, command
 
     assert main(args) == 0  # again: the same sweeps, shown, not run again
     again = capsys.readouterr().out
