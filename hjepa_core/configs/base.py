@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Any
+import types
+from typing import Annotated, Any, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, field_validator
+from pydantic import BaseModel, ConfigDict, ValidationInfo, field_validator
 
 NUL = "\x00"
 
@@ -56,10 +57,49 @@ class NoNulText(BaseModel):
         return value
 
 
+SCALARS = {bool: "a boolean", int: "an integer", float: "a number"}
+
+
+def _bare(annotation: Any) -> Any:
+    return get_args(annotation)[0] if get_origin(annotation) is Annotated else annotation
+
+
+def scalar_kinds(annotation: Any) -> set[type] | None:
+    """The scalar types (bool, int, float) a field holds, None allowed; None if it holds anything else."""
+    annotation = _bare(annotation)
+    args = get_args(annotation) if get_origin(annotation) in (Union, types.UnionType) else (annotation,)
+    kinds = {_bare(a) for a in args} - {type(None)}
+    return kinds if kinds and kinds <= SCALARS.keys() else None
+
+
+def scalar_problem(value: Any, kinds: set[type]) -> str | None:
+    """Why `value` is not one of `kinds` as written: no string for a number, no boolean for a number
+    and no number for a boolean (pydantic's lax mode would turn "4" into 4 and true into 1)."""
+    wanted = " or ".join(SCALARS[k] for k in SCALARS if k in kinds)
+    if isinstance(value, str):
+        return f"expected {wanted}, got the string {value!r}"
+    if isinstance(value, bool):
+        return None if bool in kinds else f"expected {wanted}, got a boolean"
+    if isinstance(value, int | float) and kinds == {bool}:
+        return f"expected a boolean, got {value!r}"
+    return None  # None, and the other types, are pydantic's to judge
+
+
 class StrictModel(NoNulText):
-    """A config: unknown fields are an error, values are validated on assignment too."""
+    """A config: unknown fields are an error, values are validated on assignment too, and numbers and
+    booleans must be written as such ("steps": "4" or true is an error, not 4 or 1). Only scalar
+    fields are checked here; a list's items are their field's own business (e.g. seeds)."""
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _strict_scalars(cls, value: Any, info: ValidationInfo) -> Any:
+        kinds = scalar_kinds(cls.model_fields[info.field_name].annotation)
+        problem = kinds and scalar_problem(value, kinds)
+        if problem:
+            raise ValueError(problem)
+        return value
 
     def canonical_json(self) -> str:
         return canonical_json(self)

@@ -214,3 +214,29 @@ def test_every_operation_documents_its_error_codes(client):
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
 def test_health_documents_422_and_answers_it(client):
     assert client.get("/health", params={"x": "\x00"}).status_code == 422
+
+
+# -- numbers and booleans are what they are written as ------------------------------------------
+@pytest.mark.parametrize(("body", "loc"), [
+    ({**SWEEP, "base": {"task": "reach", "train": {"steps": True}}}, ["body", "base", "train", "steps"]),
+    ({**SWEEP, "base": {"task": "reach", "train": {"steps": "4"}}}, ["body", "base", "train", "steps"]),
+    ({**SWEEP, "base": {"task": "reach", "data": {"fraction": "0.5"}}}, ["body", "base", "data", "fraction"]),
+    ({**SWEEP, "priority": "5"}, ["body", "priority"]),
+    ({**SWEEP, "grid": {"train.steps": ["4", 8]}}, ["body", "grid"]),
+])
+def test_a_number_written_as_text_or_boolean_is_422(client, members, body, loc):
+    response = client.post("/sweeps", json=body, headers=members["alice"].headers)
+    _refused(response, 422, loc)
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+@pytest.mark.parametrize(("config", "field"), [({"n_bootstrap": "50"}, "n_bootstrap"), ({"n_bootstrap": True}, "n_bootstrap")])
+def test_fit_config_numbers_are_strict(client, members, config, field):
+    response = client.post("/fits", json={"sweep_id": 1, "config": config}, headers=members["alice"].headers)
+    _refused(response, 422, ["body", "config", field])
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_numbers_written_as_numbers_still_pass(client, members):
+    body = {**SWEEP, "base": {"task": "reach", "train": {"steps": 4}, "data": {"fraction": 1}}}
+    assert client.post("/sweeps", json=body, headers=members["alice"].headers).status_code == 202
