@@ -205,13 +205,14 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
         figures["probe_subgoal_toward_goal"] = float(np.mean(toward))
         figures["probe_subgoal_expert_rank"] = float(np.mean(expert_rank))
         figures["probe_subgoal_ratio"] = float(np.median(expert_ratio))
-    if env_cfg.task == "push":
-        figures["probe_contact"] = contact_fidelity(planner, env_cfg, cfg)
+    contact = contact_fidelity(planner, env_cfg, cfg) if env_cfg.task == "push" else None
+    if contact is not None:  # None: no push started within the allowed steps in any state
+        figures["probe_contact"] = contact
     return figures
 
 
 @torch.inference_mode()
-def contact_fidelity(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> float:
+def contact_fidelity(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> float | None:
     """`probe_contact` (module docstring): the share of push states where the level-1 rollout of the
     expert's actions is nearer the encoded true outcome than the same outcome with the block unmoved."""
     model, horizon, k = planner.model, planner.cfg.cem.horizon, planner.model.frame_stack
@@ -251,7 +252,7 @@ def contact_fidelity(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> floa
             nearer.append(0.5 if gaps[0] == gaps[1] else float(gaps[0] < gaps[1]))  # a tie: cannot tell
     finally:
         env.close()
-    return float(np.mean(nearer)) if nearer else float("nan")
+    return float(np.mean(nearer)) if nearer else None
 
 
 def at_rest(stack: ObservationStack) -> dict[str, np.ndarray]:
