@@ -16,6 +16,7 @@ from pathlib import Path
 import yaml
 from pydantic import ValidationError
 
+from hjepa_core.cli.flags import field_help
 from hjepa_core.configs.data import CollectSpec, DataConfig
 from hjepa_core.data import collect, dataset_dir, default_data_root, summary
 
@@ -35,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", choices=["reach", "push"], help="the task to collect (with spec flags)")
     for name, kind in SPEC_FLAGS.items():
         parser.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=None,
-                            help=f"DataConfig.{name} (default {DataConfig.model_fields[name].default})")
+                            help=field_help(DataConfig, name, f"data.{name}"))
     parser.add_argument("--out", type=Path, help="dataset directory (default: DATA_ROOT/TASK-HASH)")
     parser.add_argument("--shards", type=lambda s: [int(i) for i in s.split(",")],
                         help="only these shard indices, comma separated (e.g. 0,1)")

@@ -1,6 +1,6 @@
 """`hjepa train`: train an H-JEPA locally on a stored dataset, with a progress bar.
 
-    hjepa train --dataset DIR --out DIR                       # CPU default preset, 2000 steps
+    hjepa train --dataset DIR --out DIR                       # the CPU recipe: micro, 3,000 steps
     hjepa train --dataset DIR --out DIR --preset nano --steps 300
     hjepa train --dataset DIR --out DIR --config spec.yaml    # a TrainSpec as YAML/JSON; flags override it
 
@@ -21,7 +21,9 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
-from hjepa_core.configs.train import TrainSpec
+from hjepa_core.cli.flags import field_help
+from hjepa_core.configs.model import AblationConfig, ModelConfig
+from hjepa_core.configs.train import TrainConfig, TrainSpec
 from hjepa_core.data import read_manifest
 
 # flag -> (section of the TrainSpec, field, type)
@@ -48,11 +50,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", type=Path, required=True, help="a finished dataset directory (hjepa collect)")
     parser.add_argument("--out", type=Path, required=True, help="directory for checkpoints and metrics.jsonl")
     parser.add_argument("--config", type=Path, help="a TrainSpec as YAML or JSON; flags override its fields")
+    sections = {"model": ModelConfig, "train": TrainConfig, None: TrainSpec}
     for flag, (section, field, kind) in FLAGS.items():
         where = f"{section}.{field}" if section else field
-        parser.add_argument(f"--{flag.replace('_', '-')}", dest=flag, type=kind, default=None, help=f"sets {where}")
+        parser.add_argument(f"--{flag.replace('_', '-')}", dest=flag, type=kind, default=None,
+                            help=field_help(sections[section], field, where))
     for name in ABLATIONS:
-        parser.add_argument(f"--{name.replace('_', '-')}", dest=name, action="store_true", help=f"ablations.{name}")
+        parser.add_argument(f"--{name.replace('_', '-')}", dest=name, action="store_true",
+                            help=field_help(AblationConfig, name, f"ablations.{name}"))
     parser.add_argument("--resume", type=Path, help="continue from this checkpoint (same spec and dataset)")
     parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's choice)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -1,5 +1,7 @@
-"""The `hjepa` command line. Subcommands are imported lazily so `hjepa --help` stays fast
-(torch, ray and mlflow take seconds to import). The science commands, which need no server, live
+"""hjepa: collect, train and evaluate H-JEPA world models here, or run sweeps of them through the service.
+
+Subcommands are imported lazily so `hjepa --help` stays fast (torch, ray and mlflow take seconds to
+import). The science commands, which need no server, live
 with the science (`hjepa_core.cli`); `fit` fits a CSV there and a stored sweep through the API.
 
 Each subcommand module exposes `add_arguments(parser)` and `run(args) -> int | None`.
