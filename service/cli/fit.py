@@ -8,6 +8,7 @@ Prints the parameters with their bootstrap intervals; `--json` prints one JSON o
 
     hjepa fit 3                                  # sweep 3 through the API: 1 - success_rate over P, D, L
     hjepa fit 3 --factors P,D --bootstrap 2000 --plot fit.png --json
+    hjepa fit 1 2 --spec task=reach              # the runs of several sweeps, filtered as `hjepa runs` does
 
 `--csv` fits here, without a server (`hjepa_core.cli.fit`). `hjepa fit SWEEP` asks the service
 (HJEPA_API_URL, HJEPA_TOKEN) to fit a stored sweep's succeeded runs (`POST /fits`, see
@@ -33,8 +34,13 @@ SWEEP_DEFAULT_TARGET = "success_rate"  # what the service fits by default (servi
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("sweep", nargs="?", type=int, metavar="SWEEP",
-                        help="fit this stored sweep through the API (instead of --csv)")
+    parser.add_argument("sweeps", nargs="*", type=int, metavar="SWEEP",
+                        help="fit these stored sweeps' runs through the API (instead of --csv)")
+    parser.add_argument("--owner", help="through the API: only this member's runs")
+    parser.add_argument("--spec", action="append", default=[], metavar="PATH=VALUE",
+                        help="through the API: only runs whose spec field equals value (repeatable)")
+    parser.add_argument("--metric", action="append", default=[], metavar="KEY>=NUMBER",
+                        help="through the API: only runs whose latest metric passes a threshold (repeatable)")
     parser.add_argument("--csv", type=Path, help="table of runs, one row per run, a header row of column names")
     parser.add_argument("--target", help="column fitted as y (after --transform); a sweep: metric, default "
                                          f"{SWEEP_DEFAULT_TARGET}")
@@ -60,16 +66,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, client: Client | None = None) -> int:
     if args.csv is None:
         return _fit_sweep(args, client)
-    if args.sweep is not None:
-        return usage("give either SWEEP or --csv FILE, not both")
+    if args.sweeps or run_filters(args):
+        return usage("give either SWEEP (or run filters) or --csv FILE, not both")
     return fit_csv(args)
+
+
+def run_filters(args: argparse.Namespace) -> dict[str, Any]:
+    """The run filters given (owner, spec, metric), as POST /fits's `runs` selection names them."""
+    given = {"owner": args.owner, "spec": args.spec, "metric": args.metric}
+    return {key: value for key, value in given.items() if value}
+
+
+def run_selection(args: argparse.Namespace) -> dict[str, Any]:
+    """POST /fits's selection: one sweep as `sweep_id`, anything else as a `runs` filter."""
+    filters = run_filters(args)
+    if len(args.sweeps) == 1 and not filters:
+        return {"sweep_id": args.sweeps[0]}
+    return {"runs": {**filters, "sweep_ids": args.sweeps}}
+
+
+def selection_label(stored: dict[str, Any], request: dict[str, Any]) -> str:
+    if stored.get("sweep_id") is not None:
+        return f"sweep {stored['sweep_id']}"
+    runs = request["runs"]
+    parts = [f"sweeps {', '.join(map(str, runs['sweep_ids']))}"] if runs["sweep_ids"] else []
+    parts += [f"owner {runs['owner']}"] if runs.get("owner") else []
+    parts += [*runs.get("spec", []), *runs.get("metric", [])]
+    return "runs of " + ", ".join(parts)
 
 
 def _fit_sweep(args: argparse.Namespace, client: Client | None = None) -> int:
     """Fit a stored sweep's runs through the API (POST /fits) and print the stored fit."""
-    if args.sweep is None:
-        return usage("fitting a sweep needs the service: give SWEEP (a stored sweep's id), "
-                      "or --csv FILE to fit a table")
+    if not args.sweeps and not run_filters(args):
+        return usage("fitting stored runs needs the service: give SWEEP (stored sweeps' ids) or run filters "
+                      "(--owner, --spec, --metric), or --csv FILE to fit a table")
     if args.weights or args.episodes:
         return usage("--weights and --episodes name CSV columns; a sweep's runs are weighted by their "
                       "evaluation episodes")
@@ -78,7 +108,7 @@ def _fit_sweep(args: argparse.Namespace, client: Client | None = None) -> int:
 
     config: dict[str, Any] = {"n_bootstrap": args.bootstrap, "seed": args.seed, "confidence": args.confidence,
                               "leave_one_out": not args.no_loo}
-    request: dict[str, Any] = {"sweep_id": args.sweep, "config": config}
+    request: dict[str, Any] = {**run_selection(args), "config": config}
     if args.target:
         request["target"] = args.target
     if args.factors:
@@ -98,7 +128,7 @@ def _fit_sweep(args: argparse.Namespace, client: Client | None = None) -> int:
                           "run_ids": stored["run_ids"]}, sort_keys=True))
         return 0
     selection = stored["selection"]
-    print(f"fit {stored['id']} of sweep {stored['sweep_id']}: {selection['used']} of {selection['matched']} "
+    print(f"fit {stored['id']} of {selection_label(stored, request)}: {selection['used']} of {selection['matched']} "
           f"runs ({', '.join(f'{n} {s}' for s, n in selection['by_status'].items())})")
     print(format_fit_dict(stored["fit"]))
     mlflow = stored["mlflow"]

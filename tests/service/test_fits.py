@@ -284,3 +284,27 @@ def test_factor_values_come_from_metrics_first_then_the_spec():
     assert fits.factor_value("D", 1, spec, {}) == 3.0  # a row stored before: the first 0.3 x 10 trajectories
     assert fits.factor_value("L", 1, spec, {}) == 1.0  # no_level2 builds one level
     assert fits.episodes(spec, {}) == 30.0 and fits.episodes(spec, {"episodes": 50.0}) == 50.0
+
+
+def test_cli_fits_runs_across_sweeps_and_filters(client, members, db, law_sweep, capsys):
+    if not db.is_sqlite:
+        pytest.skip("the CLI only talks HTTP; the database was covered above")
+    first, first_runs = store_law_sweep(db, members["alice"].user, law_sweep, seed=1)
+    second, second_runs = store_law_sweep(db, members["alice"].user, law_sweep, seed=2)
+    as_alice = Client("http://test", members["alice"].token, http=client)
+
+    def cli(*argv: str) -> int:
+        args = build_parser("fit").parse_args(["fit", *argv])
+        return args._run(args, client=as_alice)
+
+    assert cli(str(first), str(second), "--bootstrap", "20", "--no-loo", "--json") == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["n_points"] == 144 and sorted(out["run_ids"]) == sorted(first_runs + second_runs)
+    assert out["sweep_id"] is None
+
+    assert cli(str(first), str(second), "--owner", "alice", "--bootstrap", "20", "--no-loo") == 0
+    assert f"of runs of sweeps {first}, {second}, owner alice: 144 of 144 runs" in capsys.readouterr().out
+
+    assert cli(str(first), "--owner", "bob") == 1  # bob submitted nothing: no runs to fit
+    assert "HTTP 422" in capsys.readouterr().err
+    assert cli("--owner", "alice", "--csv", "x.csv") == 2  # a table or stored runs, not both
