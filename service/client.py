@@ -124,6 +124,9 @@ class Client:
         """POST /fits: `request` is a FitRequest (sweep_id and/or runs, target, factors, config)."""
         return self.request("POST", "/fits", json=request)
 
+    def fits(self, sweep_id: int | None = None, limit: int = 20, offset: int = 0) -> dict[str, Any]:
+        return self.request("GET", "/fits", params=_params(sweep_id=sweep_id, limit=limit, offset=offset))
+
     def fit(self, fit_id: int) -> dict[str, Any]:
         return self.request("GET", f"/fits/{fit_id}")
 

@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from collections.abc import Callable
 from typing import Any
+
+from service.client import ApiError
 
 
 def add_page_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,3 +21,19 @@ def add_page_arguments(parser: argparse.ArgumentParser) -> None:
 def footer(page: dict[str, Any], noun: str) -> str:
     """`3 of 40 runs (from 10)`."""
     return f"{len(page['items'])} of {page['total']} {noun}" + (f" (from {page['offset']})" if page["offset"] else "")
+
+
+def print_page(command: str, args: argparse.Namespace, fetch: Callable[[], dict[str, Any]],
+               table: Callable[[list[dict]], str], noun: str) -> int:
+    """Fetch one page and print it (`--json`: as JSON; else the table and the footer); 1 on an API error."""
+    try:
+        page = fetch()
+    except ApiError as error:
+        print(f"hjepa {command}: {error}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(page))
+    else:
+        print(table(page["items"]))
+        print(footer(page, noun))
+    return 0

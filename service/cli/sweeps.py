@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 
-from service.cli.pages import add_page_arguments, footer
-from service.client import ApiError, Client
+from service.cli.pages import add_page_arguments, print_page
+from service.client import Client
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,14 +26,4 @@ def table(items: list[dict]) -> str:
 
 def run(args: argparse.Namespace, client: Client | None = None) -> int:
     client = client or Client.from_settings(api_url=args.api_url)
-    try:
-        page = client.sweeps(owner=args.owner, limit=args.limit, offset=args.offset)
-    except ApiError as error:
-        print(f"hjepa sweeps: {error}", file=sys.stderr)
-        return 1
-    if args.json:
-        print(json.dumps(page))
-    else:
-        print(table(page["items"]))
-        print(footer(page, "sweeps"))
-    return 0
+    return print_page("sweeps", args, lambda: client.sweeps(owner=args.owner, limit=args.limit, offset=args.offset), table, "sweeps")

@@ -308,3 +308,13 @@ def test_cli_fits_runs_across_sweeps_and_filters(client, members, db, law_sweep,
     assert cli(str(first), "--owner", "bob") == 1  # bob submitted nothing: no runs to fit
     assert "HTTP 422" in capsys.readouterr().err
     assert cli("--owner", "alice", "--csv", "x.csv") == 2  # a table or stored runs, not both
+
+    listing = build_parser("fits").parse_args(["fits"])
+    assert listing._run(listing, client=as_alice) == 0
+    rows = capsys.readouterr().out.splitlines()
+    newest = rows[1].split()
+    assert newest[1:3] == ["-", "alice"] and newest[4] == "144"  # across sweeps: no one sweep
+    assert "alpha_P=" in rows[1] and rows[-1] == "2 of 2 fits"
+    only_first = build_parser("fits").parse_args(["fits", "--sweep", str(first), "--json"])
+    assert only_first._run(only_first, client=as_alice) == 0
+    assert json.loads(capsys.readouterr().out)["total"] == 0  # both fits selected runs, not a sweep
