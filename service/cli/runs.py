@@ -81,6 +81,8 @@ def run(args: argparse.Namespace, client: Client | None = None) -> int:
     try:
         page = client.runs(sweep_id=args.sweep, status=args.status, owner=args.owner, spec=args.spec,
                            metric=args.metric, limit=args.limit, offset=args.offset)
+        if args.sweep is not None and not page["total"]:
+            client.sweep(args.sweep)  # no runs: say so if the sweep itself does not exist (404), as status does
     except ApiError as error:
         print(f"hjepa runs: {error}", file=sys.stderr)
         return 1

@@ -69,3 +69,10 @@ def test_runs_csv_with_columns_is_the_table_fit_csv_reads(db, as_alice, tmp_path
     captured = capsys.readouterr()
     assert len(list(csv.reader(io.StringIO(captured.out)))) == 2  # header + one row
     assert "raise --limit" in captured.err
+
+
+def test_runs_of_a_missing_sweep_is_an_error_as_status_says(as_alice, capsys):  # noqa: F811
+    assert cli(["runs", "--sweep", "999999"], as_alice) == 1
+    assert "HTTP 404" in capsys.readouterr().err
+    assert cli(["runs", "--status", "failed"], as_alice) == 0  # no runs match: an empty page, not an error
+    assert capsys.readouterr().out.rstrip().endswith("0 of 0 runs")
