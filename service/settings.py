@@ -29,6 +29,8 @@ class Settings(BaseSettings):
     max_sweep_runs: int = Field(2_000, ge=1, description="largest grid x seeds one sweep may expand to")
     owner_quota_runs: int = Field(20_000, ge=1, description="most unfinished runs one member may hold")
     max_body_bytes: int = Field(1_000_000, ge=1_024, description="largest request body accepted")
+    owner_sweeps_per_hour: int = Field(600, ge=1, description="most sweeps one member may submit in any hour")
+    owner_runs_per_hour: int = Field(20_000, ge=1, description="most runs one member's sweeps may create in any hour")
 
     # Queue
     lease_seconds: float = Field(60.0, gt=0, description="a claimed job is lost unless heartbeated within this")

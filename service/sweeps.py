@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field
+from datetime import timedelta
 from typing import Any
 
 import sqlalchemy as sa
@@ -40,6 +41,18 @@ class QuotaExceeded(ValueError):
     """The owner would hold more unfinished runs than the quota allows (429)."""
 
     loc = ("body", "grid")
+
+
+class RateLimited(ValueError):
+    """The owner submitted more sweeps, or runs, within the last hour than allowed (429 + Retry-After)."""
+
+    def __init__(self, loc: tuple[str, ...], message: str, retry_after_s: int):
+        super().__init__(message)
+        self.loc = loc
+        self.retry_after_s = retry_after_s
+
+
+RATE_WINDOW = timedelta(hours=1)
 
 
 class IdempotencyConflict(ValueError):
@@ -111,6 +124,28 @@ def check_quota(session: Session, owner: User, new_runs: int, quota: int) -> Non
     if held + new_runs > quota:
         raise QuotaExceeded(f"grid x seeds: {new_runs} new runs would bring {owner.name!r} to {held + new_runs} "
                             f"unfinished runs, over the quota of {quota}")
+
+
+def check_rate(session: Session, owner: User, new_runs: int, settings: Settings) -> None:
+    """At most owner_sweeps_per_hour submissions and owner_runs_per_hour runs created per member in
+    any hour. The quota alone counts unfinished runs, so a submit-then-cancel loop was unlimited and
+    its expansion cost starved other members. Cancelled sweeps count: creating them was the cost.
+    Call after check_quota, whose lock makes one member's count exact."""
+    since = utcnow() - RATE_WINDOW
+    recent = sa.select(Sweep.id).where(Sweep.owner_id == owner.id, Sweep.created_at > since)
+    sweeps, oldest = session.execute(sa.select(sa.func.count(), sa.func.min(Sweep.created_at))
+                                     .where(Sweep.id.in_(recent))).one()
+    if not sweeps:
+        return
+    runs = session.scalar(sa.select(sa.func.count()).select_from(Run).where(Run.sweep_id.in_(recent))) or 0
+    retry_after = max(1, math.ceil((oldest + RATE_WINDOW - utcnow()).total_seconds()))
+    if sweeps + 1 > settings.owner_sweeps_per_hour:
+        raise RateLimited(("body",), f"{owner.name!r} submitted {sweeps} sweeps in the last hour, the most "
+                                     f"allowed is {settings.owner_sweeps_per_hour}", retry_after)
+    if runs + new_runs > settings.owner_runs_per_hour:
+        raise RateLimited(("body", "grid"), f"{new_runs} new runs would bring {owner.name!r} to {runs + new_runs} "
+                                            f"runs created in the last hour, over {settings.owner_runs_per_hour}",
+                          retry_after)
 
 
 def _insert_ignoring_duplicates(session: Session, table, rows: list[dict], unique: list[str]) -> None:
@@ -256,6 +291,7 @@ def submit_sweep(db: Database, owner: User, spec: SweepSpec, settings: Settings,
             if earlier is not None:
                 return earlier
         check_quota(session, owner, len(plan.runs), settings.owner_quota_runs)
+        check_rate(session, owner, len(plan.runs), settings)
         return store_sweep(session, owner, plan, max_attempts=settings.max_attempts,
                            idempotency_key=idempotency_key, body_hash=body_hash)
 

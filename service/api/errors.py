@@ -23,7 +23,7 @@ from sqlalchemy import exc as sa_exc
 from hjepa_core.configs.documents import SpecError
 from service.auth import AuthError, PermissionDenied
 from service.reads import FilterError
-from service.sweeps import IdempotencyConflict, QuotaExceeded, SweepTooLarge
+from service.sweeps import IdempotencyConflict, QuotaExceeded, RateLimited, SweepTooLarge
 
 log = logging.getLogger("hjepa.api")
 RETRY_AFTER_S = 5  # a restarting database is usually back within seconds
@@ -89,6 +89,12 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(QuotaExceeded)
     async def over_quota(_: Request, error: QuotaExceeded) -> JSONResponse:
         return problem(429, error.loc, str(error), "quota_exceeded")
+
+    @app.exception_handler(RateLimited)
+    async def rate_limited(_: Request, error: RateLimited) -> JSONResponse:
+        response = problem(429, error.loc, str(error), "rate_limited")
+        response.headers["Retry-After"] = str(error.retry_after_s)
+        return response
 
     @app.exception_handler(Conflict)
     async def conflict(_: Request, error: Conflict) -> JSONResponse:

@@ -62,7 +62,8 @@ def _created(stored: StoredSweep) -> dict[str, Any]:
              openapi_extra={"requestBody": SWEEP_BODY},
              responses={413: {"description": "body too large"}, 415: {"description": "neither JSON nor YAML"},
                         422: {"description": "invalid spec"},
-                        429: {"description": "over the member's quota of unfinished runs"}})
+                        429: {"description": "over the member's quota of unfinished runs, or their hourly "
+                                              "rate of sweeps or runs (then with Retry-After)"}})
 async def create_sweep(
     request: Request,
     response: Response,
