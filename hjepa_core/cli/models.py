@@ -1,7 +1,10 @@
-"""`hjepa models [--json]`: the model presets and their parameter counts P.
+"""`hjepa models [--json] [--obs-mode pixels|state] [--image-size N]`: the model presets and their
+parameter counts P.
 
 P is counted from the instantiated modules (on the meta device): trainable online parameters, EMA
-copies excluded (`hjepa_core.models.params`). The last line is a JSON list with one object per preset:
+copies excluded (`hjepa_core.models.params`). P depends on the input: the encoder's first layers grow
+with the image size, and state mode has no conv stack, so the header says which input was counted
+(default: 64x64 pixels, the CPU recipe's and the paper's). The last line is a JSON list with one object per preset:
 `name`, `levels`, `K` (None for one level), `params`, plus `scale`, `backbone`, `latent_dims` and
 `paper_params` (Table III's count in parameters, for the paper presets).
 """
@@ -10,20 +13,32 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+
+from pydantic import ValidationError
 
 from hjepa_core.configs.model import DEFAULT_PRESET, ModelConfig
 from hjepa_core.configs.presets import PRESETS
+from hjepa_core.envs.tabletop import STATE_DIM
 from hjepa_core.models import parameter_count
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print only the JSON line")
+    parser.add_argument("--obs-mode", choices=["pixels", "state"], default="pixels", help="count P for this input")
+    parser.add_argument("--image-size", type=int, default=ModelConfig.model_fields["image_size"].default,
+                        help="pixels: the square frame side P is counted for")
 
 
-def preset_rows() -> list[dict]:
+def input_label(obs_mode: str, image_size: int) -> str:
+    return f"{image_size}x{image_size} pixels" if obs_mode == "pixels" else f"{STATE_DIM}-d state"
+
+
+def preset_rows(obs_mode: str = "pixels", image_size: int = ModelConfig.model_fields["image_size"].default) -> list[dict]:
     rows = []
+    shape = {"obs_mode": obs_mode, "image_size": image_size, **({"state_dim": STATE_DIM} if obs_mode == "state" else {})}
     for name, preset in PRESETS.items():
-        cfg = ModelConfig(preset=name)
+        cfg = ModelConfig(preset=name, **shape)
         rows.append(
             {
                 "name": name,
@@ -35,14 +50,21 @@ def preset_rows() -> list[dict]:
                 "latent_dims": list(cfg.latent_dims),
                 "paper_params": int(preset.paper_params_m * 1e6) if preset.paper_params_m else None,
                 "default": name == DEFAULT_PRESET,
+                "input": input_label(obs_mode, image_size),
             }
         )
     return rows
 
 
 def run(args: argparse.Namespace) -> int:
-    rows = preset_rows()
+    try:
+        rows = preset_rows(args.obs_mode, args.image_size)
+    except ValidationError as error:  # e.g. an image size the conv stages or patches do not divide
+        reasons = sorted({e["msg"].removeprefix("Value error, ") for e in error.errors()})
+        print(f"hjepa models: --image-size {args.image_size}: {'; '.join(reasons)}", file=sys.stderr)
+        return 2
     if not args.json:
+        print(f"P: trainable parameters at {input_label(args.obs_mode, args.image_size)} input")
         print(f"{'preset':<9} {'scale':<6} {'levels':>6} {'K':>3} {'backbone':<8} {'params':>12} {'paper':>8}")
         for r in rows:
             paper = f"{r['paper_params'] / 1e6:.0f}M" if r["paper_params"] else "-"

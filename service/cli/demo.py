@@ -190,6 +190,10 @@ def show_results(ctx: DemoContext) -> None:
     ctx.rows = run_rows(ctx.db, ctx.sweeps)
     print(f"\nresults ({time.monotonic() - ctx.started:.0f} s so far)")
     print(format_results(ctx.rows))
+    modes = sorted({(s.spec.base.data.obs_mode, s.spec.base.data.image_size) for s in ctx.sweeps})
+    flags = " ".join(f"--obs-mode {mode}" + (f" --image-size {size}" if mode == "pixels" else "") for mode, size in modes)
+    print(f"  P: trainable parameters at each run's own input (`hjepa models {flags}` counts the presets the same way;"
+          f" plain `hjepa models` counts them at 64x64 pixels)")
 
 
 def fit_scaling(ctx: DemoContext) -> None:

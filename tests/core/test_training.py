@@ -311,6 +311,27 @@ def test_hjepa_models_lists_every_preset_as_json(capsys):
     assert set(by_name) == {"nano", "micro", "mini", "tiny", "small", "base", "hier_k4", "hier_k8"}
     assert by_name["hier_k8"]["levels"] == 2 and by_name["hier_k8"]["K"] == 8 and by_name["tiny"]["K"] is None
     assert all(isinstance(r["params"], int) and r["params"] > 0 for r in rows)
+    assert {r["input"] for r in rows} == {"64x64 pixels"}
+
+
+def test_hjepa_models_says_which_input_p_was_counted_for(capsys):
+    from hjepa_core.configs.model import ModelConfig
+    from hjepa_core.envs.tabletop import STATE_DIM
+    from hjepa_core.models import parameter_count
+    from service.cli import main
+
+    assert main(["models", "--obs-mode", "state"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"P: trainable parameters at {STATE_DIM}-d state input"
+    rows = {r["name"]: r for r in json.loads(out[-1])}
+    state_micro = parameter_count(ModelConfig(preset="micro", obs_mode="state", state_dim=STATE_DIM))
+    assert rows["micro"]["params"] == state_micro < parameter_count(ModelConfig(preset="micro"))
+
+    assert main(["models", "--image-size", "32", "--json"]) == 0
+    small = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert small["micro"]["params"] == parameter_count(ModelConfig(preset="micro", image_size=32))
+    assert main(["models", "--image-size", "30"]) == 2  # no conv stack halves 30 three times
+    assert "--image-size 30: image_size: 30 is not divisible" in capsys.readouterr().err
 
 
 def test_hjepa_train_takes_shapes_from_the_dataset_and_writes_checkpoints(dataset, tmp_path, capsys):

@@ -45,6 +45,7 @@ def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_p
         ["tiny-levels1", "fraction=0.5", f"{micro1:,}"], ["tiny-levels1", "fraction=1.0", f"{micro1:,}"],
     ]
     assert f"{nano:,}" in rows[0] and all("1/1 seeds" in row for row in rows)
+    assert "P: trainable parameters at each run's own input (`hjepa models --obs-mode state` counts" in out
     assert re.search(r"fraction=0\.25\s+[\d,]+\s+10\s+2", rows[0])  # D = 0.25 x 40 trajectories, L = 2
     assert re.search(r"fraction=0\.5\s+[\d,]+\s+20\s+1", rows[6])  # L = 1
 
