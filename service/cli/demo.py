@@ -155,24 +155,32 @@ def submit_sweeps(ctx: DemoContext) -> None:
 
 
 def watch_progress(ctx: DemoContext) -> None:
-    """One progress bar per stage until every run of the demo is final (or the timeout)."""
+    """Progress per stage until every run of the demo is final (or the timeout): one bar per stage on a
+    terminal, and a plain line per change otherwise (a log file or a pipe would fill with redraws)."""
     from tqdm import tqdm
 
     deadline = ctx.started + ctx.timeout
     counts = stage_progress(ctx.db, ctx.sweep_ids)
-    bars = {stage: tqdm(total=counts[stage]["total"], desc=f"{stage:<8}", unit="job", disable=not ctx.progress,
-                        dynamic_ncols=True, file=sys.stdout) for stage in STAGES if stage in counts}
-    shown: dict[str, dict[str, int]] = {}
+    stages = [stage for stage in STAGES if stage in counts]
+    bars = {stage: tqdm(total=counts[stage]["total"], desc=f"{stage:<8}", unit="job", dynamic_ncols=True,
+                        file=sys.stdout) for stage in stages} if ctx.progress and sys.stdout.isatty() else {}
+    lines = ctx.progress and not bars
+    shown: dict[str, tuple[int, int, int]] = {}
     try:
         while True:
             counts = stage_progress(ctx.db, ctx.sweep_ids)
-            for stage, bar in bars.items():
-                state = {"running": counts[stage]["running"], "failed": counts[stage]["failed"]}
-                if counts[stage]["done"] != bar.n or state != shown.get(stage):  # redraw on change only
-                    shown[stage] = state
-                    bar.set_postfix(state, refresh=False)
-                    bar.update(counts[stage]["done"] - bar.n)
-                    bar.refresh()
+            for stage in stages:
+                c = counts[stage]
+                state = (c["done"], c["running"], c["failed"])
+                if state == shown.get(stage):  # report changes only
+                    continue
+                shown[stage] = state
+                if stage in bars:
+                    bars[stage].set_postfix({"running": c["running"], "failed": c["failed"]}, refresh=False)
+                    bars[stage].update(c["done"] - bars[stage].n)
+                    bars[stage].refresh()
+                elif lines:
+                    print(progress_line(stage, c), flush=True)
             if runs_live(ctx.db, ctx.sweep_ids) == 0:
                 ctx.finished = True
                 return
@@ -183,6 +191,12 @@ def watch_progress(ctx: DemoContext) -> None:
     finally:
         for bar in bars.values():
             bar.close()
+
+
+def progress_line(stage: str, counts: dict[str, int]) -> str:
+    """`train     3/10 jobs done (running 2, failed 0)`: the non-terminal form of a stage's bar."""
+    return (f"  {stage:<8} {counts['done']}/{counts['total']} jobs done "
+            f"(running {counts['running']}, failed {counts['failed']})")
 
 
 def show_results(ctx: DemoContext) -> None:
