@@ -119,6 +119,19 @@ class Client:
     def job_log(self, job_id: int) -> str:
         return self.request("GET", f"/jobs/{job_id}/log")
 
+    # -- artifacts ---------------------------------------------------------------------------------
+    def artifacts(self, run_id: int | None = None, job_id: int | None = None, limit: int = 50,
+                  offset: int = 0) -> dict[str, Any]:
+        return self.request("GET", "/artifacts", params=_params(run_id=run_id, job_id=job_id, limit=limit,
+                                                                offset=offset))
+
+    def artifact_files(self, artifact_id: int) -> dict[str, Any]:
+        return self.request("GET", f"/artifacts/{artifact_id}/files", params={"limit": 1000})
+
+    def download_artifact(self, artifact_id: int, file: str | None = None) -> bytes:
+        params = {"file": file} if file is not None else {}
+        return self.response("GET", f"/artifacts/{artifact_id}/download", params=params).content
+
     # -- scaling-law fits ----------------------------------------------------------------------
     def create_fit(self, request: dict[str, Any]) -> dict[str, Any]:
         """POST /fits: `request` is a FitRequest (sweep_id and/or runs, target, factors, config)."""

@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweeps": ("service.cli.sweeps", "list sweeps with their runs per status"),
     "runs": ("service.cli.runs", "list runs with filters (sweep, status, spec fields, metrics)"),
     "logs": ("service.cli.logs", "print the stored log of a job"),
+    "artifacts": ("service.cli.artifacts", "list a run's artifacts and download their files"),
     "cancel": ("service.cli.cancel", "cancel a sweep, a run or a job"),
     "retry": ("service.cli.retry", "re-queue the failed runs of a sweep (or one run)"),
     "token": ("service.cli.token", "create, list or revoke API tokens (bootstraps the first admin)"),

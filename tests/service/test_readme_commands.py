@@ -13,7 +13,7 @@ from service.cli import build_parser
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 # README placeholders -> a value of the right kind
-PLACEHOLDERS = {"SWEEP": "1", "JOB": "1", "RUN": "1", "N": "2", "HOST": "localhost"}
+PLACEHOLDERS = {"SWEEP": "1", "JOB": "1", "RUN": "1", "ARTIFACT": "1", "DIR": "out", "N": "2", "HOST": "localhost"}
 
 
 def readme_commands() -> list[str]:
