@@ -80,6 +80,7 @@ def run(args: argparse.Namespace) -> dict:
     from service import auth
     from service.api.main import create_app
     from service.db import Database, upgrade
+    from service.jobs.queue import JobQueue
     from service.jobs.run_records import RunRecords
     from service.settings import Settings
 
@@ -116,6 +117,7 @@ def run(args: argparse.Namespace) -> dict:
             result["post_sweep_1000_runs_s_max"] = round(max(timings), 4)
 
             # 2. a filtered page with every run stored (metrics on half of them)
+            queue = JobQueue(db, settings)
             runs = client.get("/runs", headers=headers, params={"limit": 1000, "offset": 1000}).json()
             RunRecords(db).record_metrics([r["id"] for r in runs["items"][::2]], {"success_rate": 0.7})
             with db.engine.begin() as connection:  # fresh tables: give the planner the statistics
