@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import types
-from typing import Annotated, Any, Union, get_args, get_origin
+from typing import Annotated, Any, ClassVar, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, ValidationInfo, field_validator
 
@@ -46,11 +47,20 @@ def nesting_depth(value: Any) -> int:
 
 
 class NoNulText(BaseModel):
-    """A model whose text fields (at any depth) refuse NUL, with the field named in the error."""
+    """A model whose text fields (at any depth) refuse NUL, with the field named in the error.
+
+    `nul_checked_fields` names fields whose content was already checked where it came from (a
+    payload built from a validated spec): walking them again on every construction cost a third of
+    a 1,000-run sweep's submission."""
+
+    nul_checked_fields: ClassVar[frozenset[str]] = frozenset()
 
     @field_validator("*", mode="after")
     @classmethod
-    def _no_nul(cls, value: Any) -> Any:
+    def _no_nul(cls, value: Any, info: ValidationInfo) -> Any:
+        # This runs on every field of every config: most values hold no text, so skip them first.
+        if isinstance(value, TEXTLESS) or info.field_name in cls.nul_checked_fields:
+            return value
         problem = nul_problem(value)
         if problem:
             raise ValueError(problem)
@@ -58,6 +68,7 @@ class NoNulText(BaseModel):
 
 
 SCALARS = {bool: "a boolean", int: "an integer", float: "a number"}
+TEXTLESS = (int, float, type(None), BaseModel)  # values that hold no text of their own (bool is an int)
 
 
 def _bare(annotation: Any) -> Any:
@@ -72,7 +83,14 @@ def scalar_kinds(annotation: Any) -> set[type] | None:
     return kinds if kinds and kinds <= SCALARS.keys() else None
 
 
-def scalar_problem(value: Any, kinds: set[type]) -> str | None:
+@functools.cache
+def field_scalar_kinds(model: type[BaseModel], name: str) -> frozenset[type] | None:
+    """`scalar_kinds` of a model's field, worked out once per field (it runs on every validation)."""
+    kinds = scalar_kinds(model.model_fields[name].annotation)
+    return frozenset(kinds) if kinds else None
+
+
+def scalar_problem(value: Any, kinds: set[type] | frozenset[type]) -> str | None:
     """Why `value` is not one of `kinds` as written: no string for a number, no boolean for a number
     and no number for a boolean (pydantic's lax mode would turn "4" into 4 and true into 1)."""
     wanted = " or ".join(SCALARS[k] for k in SCALARS if k in kinds)
@@ -95,7 +113,7 @@ class StrictModel(NoNulText):
     @field_validator("*", mode="before")
     @classmethod
     def _strict_scalars(cls, value: Any, info: ValidationInfo) -> Any:
-        kinds = scalar_kinds(cls.model_fields[info.field_name].annotation)
+        kinds = field_scalar_kinds(cls, info.field_name)
         problem = kinds and scalar_problem(value, kinds)
         if problem:
             raise ValueError(problem)

@@ -6,7 +6,7 @@ mean equal work, done once for every run that needs it (`ExperimentSpec.stage_sp
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import Field
 
@@ -39,6 +39,8 @@ class StageResources(StrictModel):
 
 class StageSpec(StrictModel):
     """One unit of stage work. Equal keys mean equal work, done once for every run that needs it."""
+
+    nul_checked_fields: ClassVar[frozenset[str]] = frozenset({"payload"})  # dumped from a validated spec
 
     stage: StageName
     key: str
