@@ -14,7 +14,7 @@ import sqlalchemy as sa
 from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
-from service.jobs.states import JobStatus, RunStatus, Stage
+from service.jobs.states import FitStatus, JobStatus, RunStatus, Stage
 
 JSONType = sa.JSON().with_variant(postgresql.JSONB(), "postgresql")
 NAME_LENGTH = 128
@@ -213,17 +213,30 @@ class Metric(Base):
 
 
 class Fit(Base):
-    """A scaling-law fit (issue 7) over stored runs."""
+    """A scaling-law fit (issue 7) over stored runs. A small one is stored `succeeded`, its result
+    with it; a large one is queued (issue 16 §7): `parameters`, `intervals` and `diagnostics` stay
+    NULL, and `pending_table` holds the runs' table, until a fit worker leases it and stores the
+    result, or the error, in one transaction (`service.jobs.fit_queue`)."""
 
     __tablename__ = "fits"
+    __table_args__ = (sa.Index("ix_fits_status_id", "status", "id"),)  # the fit workers' claim order
     id: Mapped[int] = mapped_column(primary_key=True)
     owner_id: Mapped[int] = mapped_column(sa.ForeignKey("users.id"), index=True)
     sweep_id: Mapped[int | None] = mapped_column(sa.ForeignKey("sweeps.id", ondelete="SET NULL"), index=True)
     name: Mapped[str] = mapped_column(sa.String(NAME_LENGTH), default="")
     spec: Mapped[dict[str, Any]] = mapped_column(comment="the fit request: law, metric, selection")
-    parameters: Mapped[dict[str, Any]]
-    intervals: Mapped[dict[str, Any]]
-    diagnostics: Mapped[dict[str, Any]]
+    status: Mapped[FitStatus] = mapped_column(enum_column(FitStatus, "fit_status"), default=FitStatus.succeeded)
+    parameters: Mapped[dict[str, Any] | None]
+    intervals: Mapped[dict[str, Any] | None]
+    diagnostics: Mapped[dict[str, Any] | None]
     run_ids: Mapped[list[Any]]
     plot_uri: Mapped[str | None] = mapped_column(sa.Text)
+    pending_table: Mapped[dict[str, Any] | None] = mapped_column(
+        comment="a queued fit's input (columns, selection, sweep_ids); cleared when it ends")
+    error: Mapped[str | None] = mapped_column(sa.Text)
+    attempts: Mapped[int] = mapped_column(default=0)
+    worker_id: Mapped[str | None] = mapped_column(sa.String(NAME_LENGTH))
+    lease_expires_at: Mapped[datetime | None]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    started_at: Mapped[datetime | None]
+    finished_at: Mapped[datetime | None]

@@ -5,6 +5,10 @@ worker (which heartbeats it to `running`), and ends `succeeded`, `failed` (attem
 exhausted or not retryable), `cancelled`, or `upstream_failed` (a dependency failed, so it
 never ran). A lease that is not renewed expires and the job returns to `queued`.
 A run's status summarises the jobs it needs.
+
+A fit too large to answer inside its request (`service.fit_submission`) is `queued`, then
+`running` on a fit worker (`service.jobs.fit_worker`) under a lease, and ends `succeeded` or
+`failed`; a fit answered at once is stored `succeeded`.
 """
 
 from __future__ import annotations
@@ -38,6 +42,13 @@ class RunStatus(StrEnum):
     cancelled = "cancelled"
 
 
+class FitStatus(StrEnum):
+    queued = "queued"
+    running = "running"
+    succeeded = "succeeded"
+    failed = "failed"
+
+
 JOB_WAITING = frozenset({JobStatus.blocked, JobStatus.queued})
 JOB_ACTIVE = frozenset({JobStatus.leased, JobStatus.running})
 JOB_LIVE = JOB_WAITING | JOB_ACTIVE
@@ -46,6 +57,7 @@ JOB_FINAL = frozenset({JobStatus.succeeded, JobStatus.cancelled}) | JOB_FAILED
 
 RUN_LIVE = frozenset({RunStatus.queued, RunStatus.running})
 RUN_FINAL = frozenset({RunStatus.succeeded, RunStatus.failed, RunStatus.cancelled})
+FIT_PENDING = frozenset({FitStatus.queued, FitStatus.running})
 
 
 def run_status(job_statuses: list[JobStatus], cancelled: bool) -> RunStatus:
