@@ -3,10 +3,13 @@
     client = Client.from_settings()          # HJEPA_API_URL, HJEPA_TOKEN
     created = client.submit_sweep(Path("sweep.yaml").read_text())
     client.sweep(created["sweep_id"])["runs"]
+    client.create_fit({"sweep_id": created["sweep_id"]})   # a large fit is queued (202): polled until done
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import Any
 
 import httpx
@@ -14,6 +17,8 @@ import httpx
 from service.settings import Settings
 
 DEFAULT_TIMEOUT_S = 60.0
+FIT_POLL_S = (0.2, 2.0)  # a queued fit is polled first after the lower, then at most every the upper seconds
+FIT_PENDING = ("queued", "running")  # the statuses of a fit not done yet (service.jobs.states.FitStatus)
 CONTENT_TYPES = {"yaml": "application/yaml", "json": "application/json"}
 
 
@@ -36,6 +41,23 @@ class ApiError(Exception):
         message = format_detail(detail) if status == UNREACHABLE else f"HTTP {status}: {format_detail(detail)}"
         hint = HINTS.get(status)
         super().__init__(f"{message} ({hint})" if hint else message)
+
+
+class FitFailed(Exception):
+    """A queued fit ended failed; the message is the service's error, `fit` the fit as it was stored."""
+
+    def __init__(self, fit: dict[str, Any]):
+        self.fit = fit
+        super().__init__(f"fit {fit['id']} failed: {fit.get('error')}")
+
+
+class FitWaitTimeout(Exception):
+    """A queued fit did not finish within the time given (it goes on; poll its `status_url`)."""
+
+    def __init__(self, fit: dict[str, Any], seconds: float):
+        self.fit = fit
+        super().__init__(f"fit {fit['id']} is still {fit['status']} after {seconds:g} s; "
+                         f"poll GET {fit.get('status_url', '/fits/' + str(fit['id']))}")
 
 
 def format_detail(detail: Any) -> str:
@@ -133,9 +155,39 @@ class Client:
         return self.response("GET", f"/artifacts/{artifact_id}/download", params=params).content
 
     # -- scaling-law fits ----------------------------------------------------------------------
-    def create_fit(self, request: dict[str, Any]) -> dict[str, Any]:
-        """POST /fits: `request` is a FitRequest (sweep_id and/or runs, target, factors, config)."""
-        return self.request("POST", "/fits", json=request)
+    def create_fit(self, request: dict[str, Any], wait: bool = True, respond_async: bool = False,
+                   timeout_s: float | None = None,
+                   on_queued: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+        """POST /fits: `request` is a FitRequest (sweep_id and/or runs, target, factors, config).
+
+        A large fit (or any, with `respond_async`) is queued: 202 with its status. With `wait` it is
+        polled until done (`wait_for_fit`) and the stored fit returned, as a fit in its request
+        returns it; without, the queued fit (status, status_url). `on_queued` sees the 202's body."""
+        headers = {"Prefer": "respond-async"} if respond_async else {}
+        response = self.response("POST", "/fits", json=request, headers=headers)
+        fit = response.json()
+        if response.status_code != 202:
+            return fit
+        if on_queued is not None:
+            on_queued(fit)
+        return self.wait_for_fit(fit["id"], timeout_s) if wait else fit
+
+    def wait_for_fit(self, fit_id: int, timeout_s: float | None = None) -> dict[str, Any]:
+        """Poll GET /fits/{id} until the fit succeeded (returned) or failed (FitFailed); FitWaitTimeout
+        after `timeout_s` seconds (None: no limit)."""
+        started = time.monotonic()
+        delay, longest = FIT_POLL_S
+        while True:
+            fit = self.fit(fit_id)
+            if fit["status"] == "failed":
+                raise FitFailed(fit)
+            if fit["status"] not in FIT_PENDING:
+                return fit
+            waited = time.monotonic() - started
+            if timeout_s is not None and waited + delay > timeout_s:
+                raise FitWaitTimeout(fit, timeout_s)
+            time.sleep(delay)
+            delay = min(longest, delay * 2)
 
     def fits(self, sweep_id: int | None = None, limit: int = 20, offset: int = 0) -> dict[str, Any]:
         return self.request("GET", "/fits", params=_params(sweep_id=sweep_id, limit=limit, offset=offset))

@@ -4,6 +4,10 @@
     stored = create_fit(db, settings, user, request)
     stored["fit"]["params"]["alpha_P"]             # {"value", "lo", "hi", "identified"}
 
+`create_fit` fits at once. The API fits a large request off the request thread instead
+(`service.fit_submission`): the same steps, `plan_fit` in the request and `compute_fit` on a fit
+worker (`service.jobs.fit_worker`), which stores the result through `service.jobs.fit_queue`.
+
 The table has one row per *succeeded* run of the selection (a sweep, a run filter, or both); runs
 still queued or running, failed or cancelled are left out and counted in `selection`. Columns:
 
@@ -27,6 +31,8 @@ artifact store under `fit/{key}` (the key is the content hash of the request and
 to MLflow as a "fit" run in the sweep's experiment, and stored as one row of `fits`. MLflow being
 unreachable does not stop the fit: the row says so in `mlflow`. Bad input raises before anything is
 written: UnknownSelection (404), NothingToFit (409), FitRequestError (422, with the field's `loc`).
+Only succeeded fits are listed and are a sweep's latest fit; `get_fit` also shows queued, running
+and failed ones (`fit_job_dict`).
 """
 
 from __future__ import annotations
@@ -56,12 +62,12 @@ from hjepa_core.scaling import (
     FitInputError,
     fit_scaling_law,
 )
-from hjepa_core.scaling.inputs import MAX_FACTORS
+from hjepa_core.scaling.inputs import MAX_FACTORS, prepare_data
 from service import reads
 from service.db import Database
 from service.tables import MAX_ID, NAME_LENGTH, ExperimentSpecRecord, Fit, Run, Sweep, User
 from service.settings import Settings
-from service.jobs.states import RunStatus
+from service.jobs.states import FitStatus, RunStatus
 
 SUCCESS_METRIC = "success_rate"  # summarize_episodes: share of episodes ending within the threshold
 EPISODES_METRIC = "episodes"  # summarize_episodes: episodes evaluated
@@ -72,7 +78,7 @@ MODEL_FACTORS = frozenset(EQ15_FACTORS)  # factors that only a learned world mod
 EPISODES_COLUMN = "evaluation episodes"  # the weights column handed to the fitter (not a metric name)
 RUN_ID_COLUMN = "run_id"
 
-MAX_BOOTSTRAP = 10_000  # resamples one request may ask for (the fit runs inside the request)
+MAX_BOOTSTRAP = 10_000  # resamples one request may ask for
 MAX_FIT_RUNS = 10_000  # runs one fit may use
 MAX_FILTERS = 20
 MAX_SHOWN = 5  # run ids quoted in an error message
@@ -170,6 +176,14 @@ class RunTable:
     run_ids: list[int]
     selection: dict[str, Any]
     sweep_ids: list[int]
+
+    def to_document(self) -> dict[str, Any]:
+        """JSON for a queued fit's `pending_table` (its run ids are the row's `run_ids`)."""
+        return {"columns": json_safe(self.columns), "selection": self.selection, "sweep_ids": self.sweep_ids}
+
+    @classmethod
+    def from_document(cls, document: dict[str, Any], run_ids: list[int]) -> RunTable:
+        return cls(document["columns"], list(run_ids), document["selection"], document["sweep_ids"])
 
 
 def select_runs(session: Session, request: FitRequest) -> RunTable:
@@ -310,21 +324,68 @@ def _shown(ids: Sequence[int]) -> str:
 # -- fit, store, log ------------------------------------------------------------------------------
 
 
-def create_fit(db: Database, settings: Settings, user: User, request: FitRequest) -> dict[str, Any]:
-    """Select, fit, plot, write the artifact, log to MLflow, store the row; the stored fit (fit_dict).
+@dataclass(frozen=True)
+class ComputedFit:
+    """A fit done, ready to store: the fitter's result, the diagnostics, where its plot went."""
 
-    The slow parts run outside any transaction; the row is written last, in one transaction."""
+    result: dict[str, Any]
+    diagnostics: dict[str, Any]
+    plot_uri: str | None
+
+
+def create_fit(db: Database, settings: Settings, user: User, request: FitRequest) -> dict[str, Any]:
+    """Select, fit, plot, write the artifact, log to MLflow, store the row; the stored fit (fit_dict)."""
+    return fit_and_store(db, settings, user, request, plan_fit(db, request))
+
+
+def plan_fit(db: Database, request: FitRequest) -> RunTable:
+    """The request's runs, tabulated (raises UnknownSelection, NothingToFit or FitRequestError)."""
+    with db.read() as session:
+        return select_runs(session, request)
+
+
+def fit_and_store(db: Database, settings: Settings, user: User, request: FitRequest, table: RunTable) -> dict[str, Any]:
+    """Fit a planned table now and store it succeeded. The slow part runs outside any transaction;
+    the row is written last, in one transaction."""
+    computed = compute_fit(settings, user.name, request, table)
+    with db.write() as session:
+        if request.sweep_id is not None and session.get(Sweep, request.sweep_id) is None:
+            raise UnknownSelection(f"sweep {request.sweep_id} not found")  # deleted while we fitted
+        row = Fit(owner_id=user.id, sweep_id=request.sweep_id, name=request.name, spec=request.model_dump(mode="json"),
+                  status=FitStatus.succeeded, run_ids=table.run_ids, **result_columns(computed))
+        session.add(row)
+        session.flush()
+        return fit_dict(row, user.name)
+
+
+def check_fittable(request: FitRequest, table: RunTable) -> None:
+    """The fitter's own checks of its input (`prepare_data`, as `fit_scaling_law` runs them), without
+    fitting: a fit that is queued would fail on them later; FitRequestError (422) now instead."""
+    config = request.config
+    try:
+        prepare_data(table.columns, request.target, request.factors, transform=request.transform,
+                     episodes=EPISODES_COLUMN, rate_floor=config.rate_floor, weighting=config.weighting,
+                     min_residual_dof=config.min_residual_dof)
+    except FitInputError as error:
+        raise _input_error(error, table) from None
+
+
+def _input_error(error: FitInputError, table: RunTable) -> FitRequestError:
+    return FitRequestError(("body",), f"{error} ({table.selection['used']} succeeded runs of "
+                                      f"{table.selection['matched']} selected)")
+
+
+def compute_fit(settings: Settings, owner: str, request: FitRequest, table: RunTable) -> ComputedFit:
+    """Fit, plot, write the artifact and log to MLflow: everything but the row (no SQL). The artifact
+    and the MLflow run are keyed by the content hash of the request and the table, so doing it again
+    (a fit worker's retry) writes nothing twice."""
     from hjepa_core.scaling import plot_fit
 
-    with db.read() as session:
-        table = select_runs(session, request)
     try:
         fit = fit_scaling_law(table.columns, request.target, request.factors, transform=request.transform,
                               episodes=EPISODES_COLUMN, config=request.config)
     except FitInputError as error:
-        used = table.selection["used"]
-        raise FitRequestError(("body",), f"{error} ({used} succeeded runs of {table.selection['matched']} "
-                              "selected)") from None
+        raise _input_error(error, table) from None
     result = json_safe(fit.to_dict())
     png = plot_fit(fit)
     request_doc = request.model_dump(mode="json")
@@ -333,34 +394,30 @@ def create_fit(db: Database, settings: Settings, user: User, request: FitRequest
                 "table": table.columns, "selection": table.selection}
     plot_uri, plot_note = write_artifact(settings, key, document, png)
     experiment_sweep = request.sweep_id or (table.sweep_ids[0] if len(table.sweep_ids) == 1 else None)
-    mlflow = log_to_mlflow(settings.mlflow_tracking_uri, experiment_sweep, key, user.name, request, result, png)
+    mlflow = log_to_mlflow(settings.mlflow_tracking_uri, experiment_sweep, key, owner, request, result, png)
     diagnostics = {"key": key, "selection": table.selection, "table": table.columns, "mlflow": mlflow,
                    "plot": {"note": plot_note} if plot_note else {}}
-    with db.write() as session:
-        if request.sweep_id is not None and session.get(Sweep, request.sweep_id) is None:
-            raise UnknownSelection(f"sweep {request.sweep_id} not found")  # deleted while we fitted
-        row = fit_row(user, request, result, diagnostics, table.run_ids, plot_uri)
-        session.add(row)
-        session.flush()
-        return fit_dict(row, user.name)
+    return ComputedFit(result, diagnostics, plot_uri)
 
 
-def fit_row(user: User, request: FitRequest, result: dict[str, Any], diagnostics: dict[str, Any],
-            run_ids: list[int], plot_uri: str | None) -> Fit:
-    """The `fits` row: point estimates in `parameters`, their intervals (and the effects) in
-    `intervals`, everything else the fitter reported plus the table in `diagnostics`."""
+def result_columns(computed: ComputedFit) -> dict[str, Any]:
+    """A succeeded fit's columns of `fits`: point estimates in `parameters`, their intervals (and the
+    effects) in `intervals`, everything else the fitter reported plus the table in `diagnostics`."""
+    result = computed.result
     params = result["params"]
     rest = {k: v for k, v in result.items() if k not in ("params", "effects")}
     intervals = {name: {k: v for k, v in est.items() if k != "value"} for name, est in params.items()}
-    return Fit(owner_id=user.id, sweep_id=request.sweep_id, name=request.name, spec=request.model_dump(mode="json"),
-               parameters={name: est["value"] for name, est in params.items()},
-               intervals={"confidence": result["confidence"], "n_bootstrap": result["n_bootstrap"],
+    return {"parameters": {name: est["value"] for name, est in params.items()},
+            "intervals": {"confidence": result["confidence"], "n_bootstrap": result["n_bootstrap"],
                           "params": intervals, "effects": result["effects"]},
-               diagnostics={"fit": rest, **diagnostics}, run_ids=run_ids, plot_uri=plot_uri)
+            "diagnostics": {"fit": rest, **computed.diagnostics}, "plot_uri": computed.plot_uri}
 
 
 def fit_dict(row: Fit, owner: str) -> dict[str, Any]:
-    """A stored fit as the API returns it; `fit` has the fitter's own shape (`ScalingFit.to_dict()`)."""
+    """A stored fit as the API returns it; `fit` has the fitter's own shape (`ScalingFit.to_dict()`).
+    A fit without its result yet (queued, running) or without one at all (failed): `fit_job_dict`."""
+    if row.status != FitStatus.succeeded:
+        return fit_job_dict(row, owner)
     diagnostics = row.diagnostics
     intervals = row.intervals
     params = {name: {"value": value, **intervals["params"][name]} for name, value in row.parameters.items()}
@@ -369,7 +426,15 @@ def fit_dict(row: Fit, owner: str) -> dict[str, Any]:
             "fit": {**diagnostics["fit"], "params": params, "effects": intervals["effects"]},
             "selection": diagnostics["selection"], "table": diagnostics["table"], "mlflow": diagnostics["mlflow"],
             "plot_url": f"/fits/{row.id}/{PLOT_FILE}" if row.plot_uri else None,
-            "plot_note": diagnostics.get("plot", {}).get("note")}
+            "plot_note": diagnostics.get("plot", {}).get("note"), "status": row.status}
+
+
+def fit_job_dict(row: Fit, owner: str) -> dict[str, Any]:
+    """A queued, running or failed fit: what was asked, its status, and a failure's error."""
+    return {"id": row.id, "name": row.name, "owner": owner, "sweep_id": row.sweep_id, "created_at": row.created_at,
+            "request": row.spec, "run_ids": row.run_ids, "status": row.status, "error": row.error,
+            "attempts": row.attempts, "started_at": row.started_at, "finished_at": row.finished_at,
+            "status_url": f"/fits/{row.id}"}
 
 
 def get_fit(session: Session, fit_id: int) -> dict[str, Any] | None:
@@ -379,13 +444,16 @@ def get_fit(session: Session, fit_id: int) -> dict[str, Any] | None:
 
 
 def latest_sweep_fit(session: Session, sweep_id: int) -> dict[str, Any] | None:
+    """The sweep's latest succeeded fit."""
     found = session.execute(sa.select(Fit, User.name).join(User, User.id == Fit.owner_id)
-                            .where(Fit.sweep_id == sweep_id).order_by(Fit.id.desc()).limit(1)).first()
+                            .where(Fit.sweep_id == sweep_id, Fit.status == FitStatus.succeeded)
+                            .order_by(Fit.id.desc()).limit(1)).first()
     return None if found is None else fit_dict(*found)
 
 
 def list_fits(session: Session, sweep_id: int | None, limit: int, offset: int) -> tuple[list[dict[str, Any]], int]:
-    conditions = [Fit.sweep_id == sweep_id] if sweep_id is not None else []
+    """Succeeded fits, newest first (a queued one is read by its id)."""
+    conditions = [Fit.status == FitStatus.succeeded] + ([Fit.sweep_id == sweep_id] if sweep_id is not None else [])
     total = session.scalar(sa.select(sa.func.count()).select_from(Fit).where(*conditions)) or 0
     rows = session.execute(sa.select(Fit, User.name).join(User, User.id == Fit.owner_id).where(*conditions)
                            .order_by(Fit.id.desc()).limit(limit).offset(offset)).all()

@@ -38,6 +38,16 @@ class Settings(BaseSettings):
     backoff_base_seconds: float = Field(5.0, ge=0, description="retry delay after attempt a: base * 2**(a-1)")
     backoff_max_seconds: float = Field(600.0, ge=0, description="cap on the retry delay")
 
+    # Fits (issue 16 §7): a fit larger than this is queued and run by a fit worker, not inside its request.
+    # Its lease and attempts are the queue's (lease_seconds, max_attempts).
+    fit_sync_max_work: int = Field(500_000, ge=0,
+                                   description="largest fit answered inside its request (201), in refits x runs: "
+                                               "(1 + bootstrap resamples + the runs under leave-one-out) x runs "
+                                               "fitted; a larger one is queued (202 and a status to poll)")
+    fit_workers: int = Field(1, ge=0, le=64, description="threads of `hjepa serve` that run queued fits (0: none "
+                                                         "in this process; another replica's run them)")
+    fit_poll_seconds: float = Field(1.0, gt=0, description="how often an idle fit worker looks for queued fits")
+
     # Client side (the CLI)
     api_url: str = Field("http://127.0.0.1:8000", description="where `hjepa` CLI commands send requests")
     token: SecretStr | None = Field(None, description="the member's bearer token for the CLI")

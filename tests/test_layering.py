@@ -38,9 +38,10 @@ def test_layering_check_detects_a_violation(tmp_path):
     assert imported_roots(bad) >= {"ray", "service"}
 
 
-# The scheduler's side of the job system drives the queue and the run records through their methods:
-# it builds no SQL and touches no table (procrastinate's split: the worker loop never runs SQL).
-JOB_LOOP = ("service/jobs/scheduler.py", "service/jobs/run_tracking.py")
+# The scheduler's side of the job system (and the fit worker's) drives the queues and the run records
+# through their methods: it builds no SQL and touches no table (procrastinate's split: the worker
+# loop never runs SQL).
+JOB_LOOP = ("service/jobs/scheduler.py", "service/jobs/run_tracking.py", "service/jobs/fit_worker.py")
 SQL_MODULES = {"sqlalchemy", "service.tables", "service.jobs.queue_sql", "service.jobs.graph"}
 
 

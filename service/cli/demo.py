@@ -119,10 +119,12 @@ def describe_sizing(ctx: DemoContext) -> None:
 
 
 def start_service(ctx: DemoContext) -> None:
-    """Migrate, start Ray, serve the API with the scheduler beside it, and log in as the demo member."""
+    """Migrate, start Ray, serve the API with the scheduler and the fit worker beside it, and log in as
+    the demo member."""
     from service.api.main import create_app
     from service.client import Client
     from service.db import Database, upgrade
+    from service.jobs.fit_worker import FitWorker
     from service.jobs.scheduler import Scheduler
     from workers.ray_runtime import init_ray, shutdown_ray
 
@@ -133,7 +135,7 @@ def start_service(ctx: DemoContext) -> None:
     init_ray(settings.ray_address, log_to_driver=False)  # in the main thread, before the server's lifespan
     ctx.services.append(shutdown_ray)
     token = demo_token(ctx.db)
-    app = create_app(settings, services=[Scheduler(settings=settings)], db=ctx.db)
+    app = create_app(settings, services=[Scheduler(settings=settings), FitWorker(settings=settings)], db=ctx.db)
     url, stop = serve_in_thread(app)
     ctx.services.append(stop)
     ctx.client = Client(url, token)
@@ -213,7 +215,7 @@ def show_results(ctx: DemoContext) -> None:
 def fit_scaling(ctx: DemoContext) -> None:
     """Eq. 15 over the demo's runs of the first sweep's task, fitted by the service (`POST /fits`, stored
     and logged to MLflow like any fit): y = 1 - success, factors P, D, L, weights from the episodes."""
-    from service.client import ApiError, format_detail
+    from service.client import ApiError, FitFailed, format_detail
 
     task = ctx.sweeps[0].spec.base.task  # the fit is over one task's runs
     rows = [r for r in ctx.rows if r.task == task and r.success is not None]
@@ -227,6 +229,9 @@ def fit_scaling(ctx: DemoContext) -> None:
         stored = ctx.client.create_fit(request)
     except ApiError as error:
         print(f"  no fit: {format_detail(error.detail)}")
+        return
+    except FitFailed as error:
+        print(f"  no fit: {error}")
         return
     print(format_exponents(stored["fit"]))
 

@@ -12,7 +12,9 @@ Prints the parameters with their bootstrap intervals; `--json` prints one JSON o
 
 `--csv` fits here, without a server (`hjepa_core.cli.fit`). `hjepa fit SWEEP` asks the service
 (HJEPA_API_URL, HJEPA_TOKEN) to fit a stored sweep's succeeded runs (`POST /fits`, see
-service.fits) and prints the same table; the fit is stored there too.
+service.fits) and prints the same table; the fit is stored there too. A large fit is queued by the
+service (202): the command says so on stderr and polls it until it is done, then prints the same.
+`--no-wait` queues the fit whatever its size and prints its id and status URL instead.
 """
 
 from __future__ import annotations
@@ -61,6 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", type=Path, help="also write the per-factor plot to this PNG file")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the last line)")
     parser.add_argument("--api-url", help="a sweep: default HJEPA_API_URL or http://127.0.0.1:8000")
+    parser.add_argument("--no-wait", action="store_true",
+                        help="through the API: queue the fit and print its id and status URL, without waiting")
 
 
 def run(args: argparse.Namespace, client: Client | None = None) -> int:
@@ -103,7 +107,7 @@ def _fit_sweep(args: argparse.Namespace, client: Client | None = None) -> int:
     if args.weights or args.episodes:
         return usage("--weights and --episodes name CSV columns; a sweep's runs are weighted by their "
                       "evaluation episodes")
-    from service.client import ApiError
+    from service.client import ApiError, FitFailed
     from service.client import Client as ApiClient
 
     config: dict[str, Any] = {"n_bootstrap": args.bootstrap, "seed": args.seed, "confidence": args.confidence,
@@ -115,12 +119,16 @@ def _fit_sweep(args: argparse.Namespace, client: Client | None = None) -> int:
         request["factors"] = [f.strip() for f in args.factors.split(",") if f.strip()]
     if args.transform:
         request["transform"] = args.transform
+    if args.no_wait and args.plot:
+        return usage("--plot needs the finished fit; drop --no-wait, or fetch GET /fits/ID/plot.png once it succeeded")
     client = client or ApiClient.from_settings(api_url=args.api_url)
     try:
-        stored = client.create_fit(request)
+        stored = client.create_fit(request, wait=not args.no_wait, respond_async=args.no_wait, on_queued=_queued)
+        if stored["status"] != "succeeded":  # --no-wait: queued
+            return _print_queued(stored, args.json)
         if args.plot and stored["plot_url"]:
             args.plot.write_bytes(client.fit_plot(stored["id"]))
-    except ApiError as error:
+    except (ApiError, FitFailed) as error:
         print(f"hjepa fit: {error}", file=sys.stderr)
         return 1
     if args.json:
@@ -136,4 +144,18 @@ def _fit_sweep(args: argparse.Namespace, client: Client | None = None) -> int:
     print(f"\nMLflow: {logged}")
     if stored.get("plot_note"):
         print(stored["plot_note"])
+    return 0
+
+
+def _queued(fit: dict[str, Any]) -> None:
+    print(f"hjepa fit: fit {fit['id']} queued (a large fit runs as a job); waiting for it", file=sys.stderr)
+
+
+def _print_queued(fit: dict[str, Any], as_json: bool) -> int:
+    if as_json:
+        shown = {"fit_id": fit["id"], "status": fit["status"], "status_url": fit["status_url"]}
+        print(json.dumps(shown, sort_keys=True))
+    else:
+        print(f"fit {fit['id']} {fit['status']}: GET {fit['status_url']} until it succeeded; "
+              "`hjepa fits` lists it then")
     return 0

@@ -15,14 +15,17 @@ DEFAULT_PORT = 8000
 
 
 def background_services(settings: Settings) -> list:
-    """What runs beside the API: the Ray scheduler (`service.jobs.scheduler.Scheduler`, a
-    `service.api.main.BackgroundService`), unless HJEPA_SCHEDULER_ENABLED=false (an API-only
-    replica; schedulers then run as `hjepa scheduler`)."""
+    """What runs beside the API (each a `service.api.main.BackgroundService`): the Ray scheduler
+    (`service.jobs.scheduler.Scheduler`), unless HJEPA_SCHEDULER_ENABLED=false (an API-only
+    replica; schedulers then run as `hjepa scheduler`), and the fit worker that runs queued fits
+    (`service.jobs.fit_worker.FitWorker`), unless HJEPA_FIT_WORKERS=0."""
+    from service.jobs.fit_worker import FitWorker
     from service.jobs.scheduler import Scheduler
     from service.settings import SchedulerConfig
 
     config = SchedulerConfig()
-    return [Scheduler(settings=settings, config=config)] if config.enabled else []
+    services: list = [Scheduler(settings=settings, config=config)] if config.enabled else []
+    return services + ([FitWorker(settings=settings)] if settings.fit_workers else [])
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -67,3 +67,32 @@ def test_constraints_hold_in_the_database(empty_url):
                 "0, 0, 1, '2026-01-01', '2026-01-01')"))
     finally:
         engine.dispose()
+
+
+def test_fits_stored_before_0002_are_succeeded_and_a_downgrade_keeps_only_those(empty_url):
+    """0002 (fits as jobs): a fit row of 0001 keeps its result and reads as succeeded; going back
+    drops the fits that have no result (queued, failed) and keeps the rest."""
+    upgrade(empty_url, "0001")
+    engine = make_engine(empty_url)
+    stamp = "'2026-01-01'"
+    try:
+        with engine.begin() as connection:
+            connection.execute(sa.text(f"INSERT INTO users (name, is_admin, created_at) VALUES ('a', false, {stamp})"))
+            connection.execute(sa.text(
+                "INSERT INTO fits (owner_id, name, spec, parameters, intervals, diagnostics, run_ids, created_at) "
+                f"VALUES (1, 'old', '{{}}', '{{\"epsilon\": 0.1}}', '{{}}', '{{}}', '[1]', {stamp})"))
+        upgrade(empty_url)
+        with engine.begin() as connection:
+            assert connection.execute(sa.text("SELECT status, attempts FROM fits")).all() == [("succeeded", 0)]
+            connection.execute(sa.text(
+                "INSERT INTO fits (owner_id, name, spec, status, run_ids, attempts, created_at) "
+                f"VALUES (1, 'queued', '{{}}', 'queued', '[2]', 0, {stamp})"))
+            with pytest.raises(sa.exc.IntegrityError), connection.begin_nested():  # the status is checked
+                connection.execute(sa.text(
+                    "INSERT INTO fits (owner_id, name, spec, status, run_ids, attempts, created_at) "
+                    f"VALUES (1, 'x', '{{}}', 'exploded', '[]', 0, {stamp})"))
+        downgrade(empty_url, "0001")
+        with engine.connect() as connection:
+            assert connection.execute(sa.text("SELECT name FROM fits")).scalars().all() == ["old"]
+    finally:
+        engine.dispose()
