@@ -8,8 +8,10 @@
     fit.to_dict()  # JSON-ready: params, effects, r2, residuals, loo_rmse, warnings, convergence
 
 Modules: analysis (`fit_scaling_law`: validate, fit, bootstrap, diagnose, warn), law (the equation),
-inputs (validation, information weights), solver (the variable-projection solver), nnls (batched
-exact NNLS), bootstrap (resampled runs), diagnostics, identifiability, result, plot.
+inputs (validation, information weights), objectives (which solver serves config.objective), solver
+(`wls`: the variable-projection solver), nnls (batched exact NNLS), huber_log (`huber-log`:
+Chinchilla's Approach 3) and lbfgs (its batched L-BFGS), bootstrap (resampled runs), diagnostics,
+identifiability, result, plot.
 """
 
 from hjepa_core.configs.scaling import ScalingFitConfig

@@ -10,7 +10,8 @@ import numpy as np
 from hjepa_core.configs.scaling import ScalingFitConfig
 from hjepa_core.scaling.bootstrap import bootstrap_params, percentile_interval
 from hjepa_core.scaling.diagnostics import evaluate_params, leave_one_out, weighted_r2
-from hjepa_core.scaling.solver import PointFit, Problem, fit_point
+from hjepa_core.scaling.objectives import fit_point
+from hjepa_core.scaling.solver import PointFit, Problem
 from hjepa_core.scaling.identifiability import (
     design_warnings,
     fit_warnings,
@@ -18,7 +19,7 @@ from hjepa_core.scaling.identifiability import (
     unidentified,
     without_effect,
 )
-from hjepa_core.scaling.inputs import FitData, prepare_data
+from hjepa_core.scaling.inputs import FitData, FitInputError, prepare_data
 from hjepa_core.scaling.law import EQ15_FACTORS, EQ15_TRANSFORM
 from hjepa_core.scaling.result import Estimate, ScalingFit
 
@@ -60,6 +61,11 @@ def fit_scaling_law(
 def fit_data(data: FitData, config: ScalingFitConfig | None = None) -> ScalingFit:
     """Fit validated data (see fit_scaling_law)."""
     config = config or ScalingFitConfig()
+    if config.objective == "huber-log" and (data.y <= 0).any():
+        raise FitInputError(
+            f"objective 'huber-log' fits log y, and target {data.target!r} (transform {data.transform!r}) has "
+            f"{int((data.y <= 0).sum())} values <= 0; use objective 'wls' for a rate that can reach 0"
+        )
     problem = Problem.from_data(data, config)
     start_seed, bootstrap_seed = np.random.SeedSequence(config.seed).spawn(2)
     point = fit_point(problem, config, np.random.default_rng(start_seed))
@@ -86,7 +92,8 @@ def fit_data(data: FitData, config: ScalingFitConfig | None = None) -> ScalingFi
     warnings = (
         design_warnings(data)
         + fit_warnings(data.factors, point_params, samples, config.alpha_bounds, skip=set(by_design))
-        + _convergence_warnings(point, convergence, data.factors, reasons)
+        + _convergence_warnings(point, convergence, data.factors, reasons,
+                                "lbfgs_max_iter" if config.objective == "huber-log" else "max_iter")
     )
     return ScalingFit(
         data=data,
@@ -142,11 +149,11 @@ def _effects(data: FitData, point: np.ndarray, samples: np.ndarray | None, confi
 
 
 def _convergence_warnings(
-    point: PointFit, convergence: dict[str, Any], factors: tuple[str, ...], reasons: dict[str, str]
+    point: PointFit, convergence: dict[str, Any], factors: tuple[str, ...], reasons: dict[str, str], max_iter: str
 ) -> list[str]:
     out = []
     if not convergence["converged"]:
-        out.append("the best start did not converge within max_iter; raise max_iter or check the data")
+        out.append(f"the best start did not converge within {max_iter}; raise it or check the data")
     for key in ("bootstrap_converged_fraction", "loo_converged_fraction"):
         share = convergence[key]
         if share is not None and share < MIN_CONVERGED_FRACTION:

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hjepa_core.configs.scaling import ScalingFitConfig
-from hjepa_core.scaling.solver import PointFit, Problem, Solutions, fit_reweighted
+from hjepa_core.scaling.objectives import fit_reweighted
+from hjepa_core.scaling.solver import PointFit, Problem, Solutions
 
 
 @dataclass(frozen=True)

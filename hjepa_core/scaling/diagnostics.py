@@ -6,7 +6,8 @@ import numpy as np
 
 from hjepa_core.configs.scaling import ScalingFitConfig
 from hjepa_core.scaling.bootstrap import percentile_interval
-from hjepa_core.scaling.solver import PointFit, Problem, fit_reweighted
+from hjepa_core.scaling.objectives import fit_reweighted
+from hjepa_core.scaling.solver import PointFit, Problem
 from hjepa_core.scaling.law import power_law_sum
 
 

@@ -12,8 +12,8 @@ from hjepa_core.configs.scaling import ScalingFitConfig
 from hjepa_core.scaling.diagnostics import predict_with_interval
 from hjepa_core.scaling.identifiability import MIN_LEVELS, levels
 from hjepa_core.scaling.inputs import FitData, FitInputError
+from hjepa_core.scaling.objectives import method
 
-METHOD = "variable projection: exact NNLS for (epsilon, a_i), grid + multi-start Levenberg-Marquardt for alpha_i"
 
 
 def _num(v: Any) -> float | None:
@@ -146,6 +146,6 @@ class ScalingFit:
             "convergence": self.convergence,
             "n_bootstrap": 0 if self.samples is None else int(self.samples.shape[0]),
             "confidence": self.config.confidence,
-            "method": METHOD,
+            "method": method(self.config),
             "config": self.config.model_dump(mode="json"),
         }
