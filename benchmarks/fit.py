@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from hjepa_core.configs.scaling import ScalingFitConfig
+from hjepa_core.configs.scaling import OBJECTIVES, ScalingFitConfig
 from hjepa_core.scaling import fit_scaling_law, plot_fit
 from hjepa_core.scaling.synthetic import EQ15_EXAMPLE, TrueLaw, simulate_runs
 
@@ -28,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-loo", action="store_true", help="time without the leave-one-out refits")
+    parser.add_argument("--objective", choices=OBJECTIVES, default="wls", help="the fit objective (wls: the default)")
 
 
 def _first_factors(law: TrueLaw, k: int) -> TrueLaw:
@@ -43,7 +44,9 @@ def _first_factors(law: TrueLaw, k: int) -> TrueLaw:
 def run(args: argparse.Namespace) -> dict:
     law = _first_factors(EQ15_EXAMPLE, args.factors)
     table = simulate_runs(law, args.runs, args.episodes, np.random.default_rng(args.seed))
-    config = ScalingFitConfig(n_bootstrap=args.bootstrap, seed=args.seed, leave_one_out=not args.no_loo)
+    config = ScalingFitConfig(
+        objective=args.objective, n_bootstrap=args.bootstrap, seed=args.seed, leave_one_out=not args.no_loo
+    )
     start, cpu_start = time.perf_counter(), time.process_time()
     fit = fit_scaling_law(table, "success", law.factors, transform="1-x", episodes="episodes", config=config)
     seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
@@ -65,6 +68,7 @@ def run(args: argparse.Namespace) -> dict:
         "factors": args.factors,
         "bootstrap": args.bootstrap,
         "leave_one_out": not args.no_loo,
+        "objective": args.objective,
         "cpu_count": os.cpu_count(),
         "r2": round(fit.r2, 4),
         "converged": fit.convergence["converged"],

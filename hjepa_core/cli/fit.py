@@ -1,7 +1,10 @@
 """`hjepa fit --csv`: fit the scaling law (Eq. 15) to a table of runs on this machine.
 
     hjepa fit --csv runs.csv --target success --transform 1-x --factors P,D,L --episodes episodes
-    hjepa fit --csv chinchilla.csv --target loss --factors "Model Size,Training FLOP" --json
+    hjepa fit --csv tests/data/chinchilla_approach3.csv --target loss --factors N,D --objective huber-log
+
+`--objective wls` (the default) is weighted least squares on y, for a success or error rate;
+`--objective huber-log` is Chinchilla's Approach 3 (Huber loss on log-residuals), for a loss.
 
 Prints the parameters with their bootstrap intervals; `--json` prints one JSON object instead
 (keys: params, effects, r2, n_points, warnings, convergence, loo_rmse, ...). The command and its
@@ -36,7 +39,8 @@ def fit_csv(args: argparse.Namespace) -> int:
         return usage(f"cannot read {args.csv}: {exc.strerror or exc}")
     try:
         config = ScalingFitConfig(
-            n_bootstrap=args.bootstrap, seed=args.seed, confidence=args.confidence, leave_one_out=not args.no_loo
+            objective=args.objective, n_bootstrap=args.bootstrap, seed=args.seed, confidence=args.confidence,
+            leave_one_out=not args.no_loo,
         )
         fit = fit_scaling_law(
             table,
@@ -94,8 +98,9 @@ def format_fit_dict(d: dict[str, Any]) -> str:
     """format_fit of a fit's JSON form (`ScalingFit.to_dict()`, or a fit the API stored)."""
     y = f"1 - {d['target']}" if d["transform"] == "1-x" else d["target"]
     level = f"{d['confidence']:.0%}"
+    objective = d.get("config", {}).get("objective", "wls")  # fits stored before the objective existed: wls
     lines = [
-        f"fit of {y} = epsilon + sum a_F F^-alpha_F over {', '.join(d['factors'])}",
+        f"fit of {y} = epsilon + sum a_F F^-alpha_F over {', '.join(d['factors'])} (objective {objective})",
         f"{d['n_points']} runs, {d['n_bootstrap']} bootstrap resamples, {level} percentile intervals",
         "",
         f"{'parameter':<24}{'value':>12}{'lo':>12}{'hi':>12}",

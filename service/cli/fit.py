@@ -1,7 +1,7 @@
 """`hjepa fit`: fit the scaling law (Eq. 15) to a table of runs.
 
     hjepa fit --csv runs.csv --target success --transform 1-x --factors P,D,L --episodes episodes
-    hjepa fit --csv chinchilla.csv --target loss --factors "Model Size,Training FLOP" --json
+    hjepa fit --csv tests/data/chinchilla_approach3.csv --target loss --factors N,D --objective huber-log
 
 Prints the parameters with their bootstrap intervals; `--json` prints one JSON object instead
 (keys: params, effects, r2, n_points, warnings, convergence, loo_rmse, ...).
@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hjepa_core.cli.fit import fit_csv, format_fit_dict, usage
-from hjepa_core.configs.scaling import ScalingFitConfig
+from hjepa_core.configs.scaling import OBJECTIVES, ScalingFitConfig
 from hjepa_core.scaling import TARGET_TRANSFORMS
 
 if TYPE_CHECKING:
@@ -59,6 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bootstrap", type=int, default=defaults.n_bootstrap, help="resamples of the runs")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--confidence", type=float, default=defaults.confidence)
+    parser.add_argument("--objective", choices=OBJECTIVES, default=defaults.objective,
+                        help="wls: weighted least squares on y, for a success or error rate in [0, 1]; "
+                             "huber-log: Chinchilla's Approach 3 (Huber loss on log-residuals), for a loss")
     parser.add_argument("--no-loo", action="store_true", help="skip the leave-one-out refits")
     parser.add_argument("--plot", type=Path, help="also write the per-factor plot to this PNG file")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the last line)")
@@ -111,7 +114,7 @@ def _fit_sweep(args: argparse.Namespace, client: Client | None = None) -> int:
     from service.client import Client as ApiClient
 
     config: dict[str, Any] = {"n_bootstrap": args.bootstrap, "seed": args.seed, "confidence": args.confidence,
-                              "leave_one_out": not args.no_loo}
+                              "leave_one_out": not args.no_loo, "objective": args.objective}
     request: dict[str, Any] = {**run_selection(args), "config": config}
     if args.target:
         request["target"] = args.target

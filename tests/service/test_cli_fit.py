@@ -13,6 +13,7 @@ from hjepa_core.scaling.synthetic import EQ15_EXAMPLE, simulate_runs
 from service.cli import main
 
 CHINCHILLA = Path("/work/shared/reference/chinchilla_svg_extracted_data.csv")
+CHINCHILLA_EPOCH = Path(__file__).resolve().parents[1] / "data" / "chinchilla_approach3.csv"  # see its README
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +69,29 @@ def test_chinchilla_table_smoke(capsys, tmp_path):
     assert {"a_Model Size", "alpha_Training FLOP"} <= set(out["params"])
     assert out["r2"] > 0.5
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_objective_huber_log_on_the_chinchilla_runs(capsys):
+    args = ["--csv", str(CHINCHILLA_EPOCH), "--target", "loss", "--factors", "N,D", "--bootstrap", "20", "--no-loo"]
+    out = _fit_json(capsys, *args, "--objective", "huber-log")
+    assert out["config"]["objective"] == "huber-log"
+    assert abs(out["params"]["epsilon"]["value"] - 1.82) < 0.05 and abs(out["params"]["alpha_D"]["value"] - 0.37) < 0.03
+    assert main(["fit", *args, "--objective", "wls"]) == 0
+    assert "(objective wls)" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as refused:  # argparse: choices wls, huber-log
+        main(["fit", *args, "--objective", "huber"])
+    assert refused.value.code == 2 and "--objective" in capsys.readouterr().err
+
+
+def test_the_fit_request_carries_the_objective_in_its_config():
+    from pydantic import ValidationError
+
+    from service.fits import FitRequest
+
+    assert FitRequest(sweep_id=1).config.objective == "wls"
+    assert FitRequest(sweep_id=1, config={"objective": "huber-log"}).config.objective == "huber-log"
+    with pytest.raises(ValidationError, match="objective"):
+        FitRequest(sweep_id=1, config={"objective": "l1"})
 
 
 def test_bad_input_exits_2_with_the_problem_named(runs_csv, capsys):
