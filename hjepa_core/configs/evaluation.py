@@ -53,7 +53,8 @@ class EvalConfig(StrictModel):
     )
     probe: ProbeConfig = Field(default_factory=ProbeConfig)
     media_fps: int = Field(10, ge=1, le=60)
-    media_scale: int = Field(2, ge=1, le=8, description="nearest-neighbour upscaling of GIF frames")
+    media_scale: int = Field(2, ge=1, le=8, description="nearest-neighbour upscaling of GIF frames (more where a "
+                             "panel would be under 192 pixels high)")
 
     @field_validator("media_episodes")
     @classmethod

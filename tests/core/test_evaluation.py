@@ -14,7 +14,14 @@ from hjepa_core.configs.seeds import EVALUATION_SEED_BASE, evaluation_seed, traj
 from hjepa_core.envs import make_env
 from hjepa_core.evaluation.episode import EpisodeLog, FrameBuffer, run_episode
 from hjepa_core.evaluation.evaluate import check_model_fits, evaluate, evaluate_model, torch_threads
-from hjepa_core.evaluation.media import nearest_frames, side_by_side, write_rollout_gif
+from hjepa_core.evaluation.media import (
+    LABEL_PX,
+    MIN_PANEL_PX,
+    nearest_frames,
+    rollout_frames,
+    side_by_side,
+    write_rollout_gif,
+)
 from hjepa_core.evaluation.metrics import (
     aggregate_seeds,
     consistency_sigma,
@@ -191,8 +198,19 @@ def test_nearest_frames_and_side_by_side_media(tmp_path):
     assert joined.shape == (16, 2 * (3 * 8 + 2 * 2), 3)
     path = write_rollout_gif(tmp_path / "ep.gif", frames, goal, subgoal_frames=frames, fps=10, scale=2)
     gif = iio.imread(path)
-    assert gif.shape[0] == 5 and gif.shape[1] == 16 and gif.shape[2] == 2 * (3 * 8 + 2 * 2)
+    scale = MIN_PANEL_PX // 8  # an 8-pixel frame is enlarged to MIN_PANEL_PX, whatever the smaller scale asked
+    assert gif.shape[:3] == (5, LABEL_PX + 8 * scale, scale * (3 * 8 + 2 * 2))
     assert not (tmp_path / "ep.tmp.gif").exists()
+    # Each panel has its label above it: dark text on the light strip, the step counting in the frame's.
+    strips = gif[:, :LABEL_PX]
+    panel = 8 * scale
+    for start in (0, panel + 2 * scale, 2 * (panel + 2 * scale)):
+        assert (strips[0, :, start:start + panel, :3] < 100).any()  # ink in every panel's strip
+    assert (strips[0, :, :panel] != strips[4, :, :panel]).any()  # "frame 0/4" is not "frame 4/4"
+    assert (strips[0, :, panel:] == strips[4, :, panel:]).all()  # "goal" and "sub-goal" do not change
+    assert (gif[2, LABEL_PX:, :panel, :3] == 40).all()  # the frame itself, upscaled, below its label
+    big = rollout_frames(frames, goal, scale=40)  # a larger scale than the minimum is kept
+    assert big[0].shape == (LABEL_PX + 8 * 40, 40 * (2 * 8 + 2), 3)
 
 
 def test_evaluate_a_baseline_end_to_end_deterministically():
@@ -226,7 +244,8 @@ def test_evaluate_a_learned_planner_with_media_and_held_out_prediction_error(tmp
     assert len(gifs) == 1 and logger.artifacts[0][0] == gifs[0]
     frames = iio.imread(gifs[0])
     assert frames.shape[0] == 21  # o_0 ... o_T
-    assert frames.shape[2] == 2 * (3 * 32 + 2 * 2)  # frame | goal | nearest view of the sub-goal
+    scale = MIN_PANEL_PX // 32  # 32-pixel frames, enlarged to 192 pixels
+    assert frames.shape[1:3] == (LABEL_PX + 32 * scale, scale * (3 * 32 + 2 * 2))  # frame | goal | sub-goal view
 
 
 def test_checkpoints_that_do_not_fit_the_env_name_the_field():
