@@ -152,7 +152,7 @@ class ByHandTracking:
                 self._runs[key] = {
                     "sweep_id": f"{label}-{sweep.name}", "run_key": key, "spec": {**run.spec, "seed": run.seed},
                     "tags": {"owner": "plain-ray", "spec_hash": run.spec_hash, "seed": run.seed},
-                    "run_name": run_name(sweep.name, i // len(sweep.seeds), run.params, run.seed)}
+                    "run_name": run_name(run.spec, run.params, run.seed)}
                 self._stages_left[key] = {stage.key for stage in run.stages}
                 for stage in run.stages:
                     self._serves.setdefault(stage.key, []).append(key)

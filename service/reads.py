@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session, aliased
 from hjepa_core.configs.sweep import field_path_error
 from service.tables import Artifact, ExperimentSpecRecord, Job, Metric, Run, RunJob, Sweep, User, job_dependencies
 from service.jobs.states import JobStatus, RunStatus, Stage
+from workers.metric_names import stored_name
 
 METRIC_FILTER = re.compile(r"^(?P<key>[A-Za-z0-9_./:-]+)(?P<op>>=|<=|==|!=|=|>|<)(?P<value>.+)$")
 OPERATORS = {">=": "__ge__", "<=": "__le__", "==": "__eq__", "=": "__eq__", "!=": "__ne__", ">": "__gt__",
@@ -88,7 +89,8 @@ def _metric_condition(expression: str) -> sa.ColumnElement[bool]:
         raise FilterError("metric", f"{match['value']!r} is not a finite number")
     later = aliased(Metric)
     newer = sa.select(later.id).where(later.run_id == Metric.run_id, later.key == Metric.key, later.step > Metric.step)
-    passing = sa.select(Metric.run_id).where(Metric.key == match["key"], ~sa.exists(newer),
+    key = stored_name(match["key"])  # `eval/success_rate`, as MLflow shows it, is `success_rate` here
+    passing = sa.select(Metric.run_id).where(Metric.key == key, ~sa.exists(newer),
                                              getattr(Metric.value, OPERATORS[match["op"]])(threshold))
     return Run.id.in_(passing)
 

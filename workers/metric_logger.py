@@ -41,6 +41,10 @@ class MlflowMetricLogger:
     contact with each run the logger reads the last step logged per metric and skips points at or
     before it, so a training job that resumes from a checkpoint does not log those steps twice.
     `resume=False` (the caller knows nothing of its own was logged before) skips that read.
+
+    `namespace` renames each metric on its way to MLflow (a stage's logger is given
+    `workers.metric_names.tracked_name` for its stage: `loss` -> `train/loss`); `last` keeps the
+    names the stage reported.
     """
 
     def __init__(
@@ -54,6 +58,7 @@ class MlflowMetricLogger:
         retry_initial_s: float = 1.0,
         retry_max_s: float = 30.0,
         resume: bool = True,
+        namespace: Callable[[str], str] | None = None,
     ) -> None:
         if not 1 <= batch_size <= MAX_METRICS_PER_BATCH:
             raise ValueError(f"batch_size must be in [1, {MAX_METRICS_PER_BATCH}], got {batch_size}")
@@ -70,6 +75,7 @@ class MlflowMetricLogger:
         self.retry_initial_s = retry_initial_s
         self.retry_max_s = retry_max_s
         self.resume = resume
+        self.namespace = namespace
         self.last: dict[str, float] = {}  # the latest value of each metric, for the stage's result
         self.dropped = 0  # metrics lost to the buffer bound, refused by MLflow, or undelivered at close
         self.failed_attempts = 0
@@ -94,8 +100,9 @@ class MlflowMetricLogger:
         values = {k: float(v) for k, v in metrics.items()}
         with self._cond:
             self.last.update(values)
+            named = {self.namespace(k): v for k, v in values.items()} if self.namespace else values
             for queue in self._metrics.values():
-                queue.extend(Metric(k, v, timestamp, int(step)) for k, v in values.items())
+                queue.extend(Metric(k, v, timestamp, int(step)) for k, v in named.items())
                 overflow = len(queue) - self.max_buffered
                 if overflow > 0:
                     if self.dropped == 0:

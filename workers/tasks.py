@@ -37,6 +37,7 @@ import ray  # noqa: E402
 from hjepa_core.logging import MetricLogger, NullLogger  # noqa: E402
 from workers.artifacts import ArtifactStore, artifact_key, open_store  # noqa: E402
 from workers.metric_logger import MlflowMetricLogger  # noqa: E402
+from workers.metric_names import tracked_name  # noqa: E402
 from workers.tracking import TrackingTarget  # noqa: E402
 
 DATASET, CHECKPOINT, EVALUATION = "dataset", "checkpoint", "evaluation"  # artifact kinds
@@ -48,6 +49,10 @@ PERIODIC_CHECKPOINTS = "ckpt-*.pt"
 LOGGER_CLOSE_TIMEOUT_S = 30.0  # how long a finished stage waits for MLflow before giving up on it
 RAY_MAX_RETRIES = 1  # immediate retries by Ray on worker death; the queue handles the rest
 MIB = 1 << 20
+CHECKPOINT_ARTIFACT_DIR = "checkpoint"  # where the final checkpoint lies among an MLflow run's artifacts
+# A checkpoint is copied into every MLflow run it serves; past this size only its link is logged.
+CHECKPOINT_UPLOAD_MAX_BYTES = int(os.environ.get("HJEPA_MLFLOW_CHECKPOINT_MAX_MB", "512")) * MIB
+CHECKPOINT_NOT_UPLOADED_TAG = "artifact.checkpoint.not_uploaded"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -91,7 +96,7 @@ def finalize_collect_stage(
         }
         _write_result(staging, result)
         store.publish(akey, staging, meta={"stage": "collect", "dataset_hash": manifest.dataset_hash})
-        logger = stage_logger(tracking, store, key)
+        logger = stage_logger(tracking, store, key, "collect")
         _link(logger, store, akey)
         _close(logger)
         store.unmark(artifact_key(TRACKED, key))
@@ -119,10 +124,11 @@ def train_stage(
         final = work / FINAL_CHECKPOINT
         resume_from = None if final.exists() else latest_checkpoint(work)
         if not final.exists():
-            logger = stage_logger(tracking, store, key)
+            logger = stage_logger(tracking, store, key, "train")
             try:
                 final = train(spec, dataset, work, resume_from=resume_from, logger=logger)
                 _link(logger, store, akey, FINAL_CHECKPOINT)
+                log_checkpoint(logger, final)
             finally:
                 mlflow = _close(logger)
         else:
@@ -180,7 +186,7 @@ def evaluate_stage(
         if checkpoint_key is not None:
             checkpoint = store.open_dir(artifact_key(CHECKPOINT, checkpoint_key)) / FINAL_CHECKPOINT
         with store.writer(akey, meta={"stage": "evaluate"}) as out:
-            logger = stage_logger(tracking, store, key)
+            logger = stage_logger(tracking, store, key, "evaluate")
             try:
                 report = evaluate(spec, checkpoint, logger=logger, media_dir=out / "media")
                 _link(logger, store, akey)
@@ -263,15 +269,17 @@ def latest_checkpoint(directory: Path) -> Path | None:
 # Helpers
 
 
-def stage_logger(tracking: Mapping[str, Any] | None, store: ArtifactStore, key: str) -> MetricLogger:
-    """The stage's MLflow logger. Only when an earlier execution of this job may have logged
+def stage_logger(tracking: Mapping[str, Any] | None, store: ArtifactStore, key: str, stage: str) -> MetricLogger:
+    """The stage's MLflow logger, naming its metrics in the stage's namespace (`train/...`, `eval/...`:
+    `workers.metric_names`). Only when an earlier execution of this job may have logged
     already (a Ray or queue retry, a revived or re-adopted job: all find the job's mark) must it
     read each run back to skip the steps already there, which costs as much as the logging."""
     target = TrackingTarget.model_validate(tracking) if tracking is not None else None
     if target is None or not target.run_ids:
         return NullLogger()
     first = store.mark(artifact_key(TRACKED, key))
-    return MlflowMetricLogger(target.tracking_uri, target.run_ids, resume=not first)
+    return MlflowMetricLogger(target.tracking_uri, target.run_ids, resume=not first,
+                              namespace=functools.partial(tracked_name, stage))
 
 
 def _close(logger: MetricLogger) -> dict[str, Any]:
@@ -297,6 +305,21 @@ def _link(logger: MetricLogger, store: ArtifactStore, akey: str, file: str | Non
     if isinstance(logger, MlflowMetricLogger):
         uri = store.uri_for(akey)
         logger.set_tags({f"artifact.{akey.split('/', 1)[0]}": f"{uri}/{file}" if file else uri})
+
+
+def log_checkpoint(logger: MetricLogger, checkpoint: Path) -> bool:
+    """Upload the finished checkpoint into each MLflow run's artifacts (`checkpoint/final.pt`), so
+    the run page lists it and downloads it; one larger than CHECKPOINT_UPLOAD_MAX_BYTES keeps only
+    its `artifact.checkpoint` link (every run would hold a copy). True when queued for upload."""
+    if not isinstance(logger, MlflowMetricLogger) or not checkpoint.is_file():
+        return False
+    size = checkpoint.stat().st_size
+    if size > CHECKPOINT_UPLOAD_MAX_BYTES:
+        logger.set_tags({CHECKPOINT_NOT_UPLOADED_TAG: f"{size} bytes, over {CHECKPOINT_UPLOAD_MAX_BYTES}: "
+                                                      "see the artifact.checkpoint link"})
+        return False
+    logger.log_artifact(checkpoint, f"{CHECKPOINT_ARTIFACT_DIR}/{checkpoint.name}")
+    return True
 
 
 def _result(store: ArtifactStore, akey: str) -> dict[str, Any]:

@@ -6,7 +6,18 @@ moment they appear, and nothing depends on a `parentRunId` tag that a retried or
 could forget (peers' "trials not nested under their sweep"). The experiment is named
 `hjepa/sweep-{sweep id}`; each run carries the tags `sweep`, `owner`, `spec_hash`, `seed` and
 `code_version`, and `hjepa.run_key` (the run row's id) so creating it again finds it instead of
-duplicating it.
+duplicating it. The owner is also the run's MLflow user (`mlflow.user`: the UI's "Created by").
+
+What the MLflow 3 UI reads from a sweep's experiment (`SweepExperiment`, set when the experiment is
+created and brought up to date when a process first finds it):
+- `mlflow.experimentKind = custom_model_development`: a model-training experiment, which the UI
+  opens on its runs table (without it, MLflow 3.18 opens the GenAI traces view);
+- `mlflow.note.content`: the description, the sweep's name, grid, study and YAML;
+- `mlflow.sharedViewState.hjepa-grid`: a saved view ("Views" menu, or `grid_view_url`) with the
+  grid's params, the seed and `eval/success_rate` as columns, sorted by success. MLflow keeps the
+  columns a browser picked in that browser's local storage, and no experiment setting chooses them
+  for a first visit; a saved view is the server-side way to hand them to everyone;
+- `hjepa.study` (also on every run): the study that submitted the sweep beside others.
 
 Params are every spec field, flattened to dotted paths and logged once: logging the same value
 again is a no-op, a different value is refused with `ParamConflictError` before MLflow's own
@@ -27,6 +38,7 @@ import os
 import sqlite3
 import subprocess
 import tempfile
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -35,13 +47,15 @@ from typing import Any
 # these machines cannot reach the internet anyway). Set before mlflow is imported: it reads it then.
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 
+import yaml  # noqa: E402
 from mlflow import MlflowClient  # noqa: E402 - after the telemetry default above
 from mlflow.entities import Param
 from mlflow.exceptions import MlflowException
 from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from hjepa_core.configs.base import StrictModel
+from workers.metric_names import SUCCESS_RATE, eval_name
 from workers.uris import SQLITE_PREFIX
 
 log = logging.getLogger(__name__)
@@ -50,6 +64,16 @@ EXPERIMENT_PREFIX = "hjepa/sweep-"
 RUN_KEY_TAG = "hjepa.run_key"
 RUN_TAGS = ("sweep", "owner", "spec_hash", "seed", "code_version")
 CONFIG_ARTIFACT = "config.json"
+USER_TAG = "mlflow.user"  # MLflow's own: the UI's "Created by" / "User"
+NOTE_TAG = "mlflow.note.content"  # MLflow's own: an experiment's (or run's) description, markdown
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"  # MLflow 3's own (its UI reads it to pick the page)
+MODEL_TRAINING_KIND = "custom_model_development"  # the UI's "Machine learning": opens on the runs table
+SAVED_VIEW_TAG_PREFIX = "mlflow.sharedViewState."  # MLflow 3's saved views of the runs table, one tag each
+GRID_VIEW_ID = "hjepa-grid"
+GRID_VIEW_NAME = "hjepa: grid and success"
+STUDY_TAG = "hjepa.study"
+SWEEP_NAME_TAG = "hjepa.sweep_name"
+MAX_EXPERIMENT_TAG_LENGTH = 20_000  # MLflow refuses longer experiment tag values
 SQLITE_TIMEOUT_S = 5.0  # how long switching a local store to WAL waits for its other users
 LOCAL_ARTIFACTS_DIR = "mlflow-artifacts"  # beside a local store's database
 MAX_METRICS_PER_BATCH = 1000  # MLflow's limit for one log_batch call
@@ -151,20 +175,92 @@ def local_artifact_location(tracking_uri: str, sweep_id: str | int) -> str | Non
     return (database.parent / LOCAL_ARTIFACTS_DIR / f"sweep-{sweep_id}").as_uri()
 
 
-def experiment_for_sweep(client: MlflowClient, sweep_id: str | int, artifact_location: str | None = None) -> str:
-    """The id of the sweep's MLflow experiment, created on first use (safe against a racing creator)."""
+class SweepExperiment(StrictModel):
+    """What a sweep's MLflow experiment shows besides its runs (see the module doc); JSON-able."""
+
+    sweep_id: str
+    name: str
+    description: str = ""
+    study: str | None = None
+    grid: list[str] = Field(default_factory=list, description="the grid's field paths: the view's columns")
+
+    @classmethod
+    def of_sweep(cls, sweep_id: str | int, spec: Mapping[str, Any], owner: str | None = None,
+                 runs: int | None = None) -> SweepExperiment:
+        """From a stored sweep spec (SweepSpec as JSON: name, base, grid, seeds, study)."""
+        name = str(spec.get("name", f"sweep {sweep_id}"))
+        study = spec.get("study") or None
+        return cls(sweep_id=str(sweep_id), name=name, study=study, grid=list(spec.get("grid") or {}),
+                   description=sweep_description(sweep_id, spec, owner, runs))
+
+    def tags(self) -> dict[str, str]:
+        tags = {"sweep": self.sweep_id, SWEEP_NAME_TAG: self.name, EXPERIMENT_KIND_TAG: MODEL_TRAINING_KIND,
+                SAVED_VIEW_TAG_PREFIX + GRID_VIEW_ID: json.dumps(grid_view(self.grid))}
+        if self.description:
+            tags[NOTE_TAG] = self.description
+        if self.study:
+            tags[STUDY_TAG] = self.study
+        return tags
+
+
+def sweep_description(sweep_id: str | int, spec: Mapping[str, Any], owner: str | None = None,
+                      runs: int | None = None) -> str:
+    """The experiment's description (markdown): the sweep's name, who submitted it, its grid and
+    study, and its spec as YAML (cut to what MLflow stores, saying so)."""
+    grid = spec.get("grid") or {}
+    axes = " x ".join(f"`{path}` ({len(values)})" for path, values in grid.items()) or "none"
+    facts = [f"sweep {sweep_id}"] + ([f"submitted by {owner}"] if owner else []) + ([f"{runs} runs"] if runs else [])
+    lines = [f"**{spec.get('name', '')}** ({', '.join(facts)})", "",
+             f"Grid: {axes}; seeds {spec.get('seeds', [])}."]
+    if spec.get("study"):
+        lines.append(f"Study: `{spec['study']}` (tag `{STUDY_TAG}` on its sweeps' experiments and runs).")
+    lines += [f"Runs table with the grid's columns: *Views* > *{GRID_VIEW_NAME}*.", ""]
+    body = yaml.safe_dump(dict(spec), sort_keys=False, default_flow_style=None, width=100)
+    room = MAX_EXPERIMENT_TAG_LENGTH - len("\n".join(lines)) - 200
+    if len(body) > room:
+        body = body[:room] + f"\n# ... cut here: the whole spec is GET /sweeps/{sweep_id}\n"
+    return "\n".join(lines + ["```yaml", body.rstrip("\n"), "```"])
+
+
+def grid_view(grid: list[str], metric: str | None = None) -> dict[str, Any]:
+    """MLflow 3's saved-view envelope (the value of a `mlflow.sharedViewState.ID` experiment tag):
+    the runs table with the grid's params, the seed and the evaluation's success as columns, best
+    first. `state` is the UI's own view state as JSON text (its search facets and table state)."""
+    metric = metric or eval_name(SUCCESS_RATE)
+    columns = [f"params.`{path}`" for path in [*grid, "seed"]] + [f"metrics.`{metric}`"]
+    state = {"searchFilter": "", "orderByKey": f"metrics.`{metric}`", "orderByAsc": False, "startTime": "ALL",
+             "lifecycleFilter": "Active", "datasetsFilter": [], "modelVersionFilter": "All Runs",
+             "selectedColumns": columns, "columnOrder": [], "runsHiddenMode": "SHOW_ALL"}
+    now = int(time.time() * 1000)
+    return {"name": GRID_VIEW_NAME, "createdAt": now, "updatedAt": now, "state": json.dumps(state)}
+
+
+def grid_view_url(ui_url: str, experiment_id: str) -> str:
+    """The MLflow UI's address of an experiment's grid view (`mlflow ui` at `ui_url`)."""
+    return f"{ui_url.rstrip('/')}/#/experiments/{experiment_id}?viewStateShareKey={GRID_VIEW_ID}"
+
+
+def experiment_for_sweep(client: MlflowClient, sweep_id: str | int, artifact_location: str | None = None,
+                         experiment: SweepExperiment | None = None) -> str:
+    """The id of the sweep's MLflow experiment, created on first use (safe against a racing creator).
+    With `experiment`, its tags are set on creation, and those it lacks on an existing one (an
+    edit made in the UI, to the description or the saved view, is kept)."""
     name = experiment_name(sweep_id)
+    tags = experiment.tags() if experiment is not None else {"sweep": str(sweep_id)}
     found = client.get_experiment_by_name(name)
-    if found is not None:
-        return found.experiment_id
-    artifact_location = artifact_location or local_artifact_location(str(client.tracking_uri), sweep_id)
-    try:
-        return client.create_experiment(name, artifact_location=artifact_location, tags={"sweep": str(sweep_id)})
-    except MlflowException:
-        found = client.get_experiment_by_name(name)
-        if found is None:
-            raise
-        return found.experiment_id
+    if found is None:
+        artifact_location = artifact_location or local_artifact_location(str(client.tracking_uri), sweep_id)
+        try:
+            return client.create_experiment(name, artifact_location=artifact_location, tags=tags)
+        except MlflowException:
+            found = client.get_experiment_by_name(name)
+            if found is None:
+                raise
+    if experiment is not None:  # created by an older version, or before the sweep said more (a fit first)
+        for key, value in tags.items():
+            if key not in found.tags:
+                client.set_experiment_tag(found.experiment_id, key, value)
+    return found.experiment_id
 
 
 def find_run(client: MlflowClient, experiment_id: str, run_key: str) -> str | None:
@@ -251,16 +347,24 @@ def start_tracked_run(
     spec: BaseModel | Mapping[str, Any],
     tags: Mapping[str, Any],
     run_name: str | None = None,
+    experiment: SweepExperiment | Mapping[str, Any] | None = None,
 ) -> str:
-    """Everything the scheduler does once per run row: the sweep's experiment, the run (found or
-    created), `code_version` (filled in when the caller has none), every spec field as a param,
-    and the resolved config as `config.json`. Idempotent: calling it again returns the same run."""
+    """Everything the scheduler does once per run row: the sweep's experiment (with `experiment`'s
+    description, kind and view), the run (found or created), `code_version` (filled in when the
+    caller has none), the owner as `mlflow.user`, the study, every spec field as a param, and the
+    resolved config as `config.json`. Idempotent: calling it again returns the same run."""
     client = client_for(tracking_uri)
     params = _param_strings(flatten_params(spec))
     resolved = spec.model_dump(mode="json") if isinstance(spec, BaseModel) else dict(spec)
+    if experiment is not None and not isinstance(experiment, SweepExperiment):
+        experiment = SweepExperiment.model_validate(experiment)
     tags = {"code_version": code_version(), "sweep": str(sweep_id)} | dict(tags)
+    if "owner" in tags:
+        tags.setdefault(USER_TAG, tags["owner"])
+    if experiment is not None and experiment.study:
+        tags.setdefault(STUDY_TAG, experiment.study)
     try:
-        experiment_id = _sweep_experiment(client, tracking_uri, sweep_id)
+        experiment_id = _sweep_experiment(client, tracking_uri, sweep_id, experiment)
         run_id, new_artifact_uri = _find_or_create_run(client, experiment_id, run_key, tags, run_name)
     except Exception:
         _SWEEP_EXPERIMENTS.pop((tracking_uri, str(sweep_id)), None)  # deleted in the UI, say: look again
@@ -285,14 +389,21 @@ def _log_new_config(tracking_uri: str, artifact_uri: str, resolved: Mapping[str,
         get_artifact_repository(artifact_uri, tracking_uri=tracking_uri).log_artifact(str(path))
 
 
-_SWEEP_EXPERIMENTS: dict[tuple[str, str], str] = {}  # (tracking URI, sweep) -> experiment id, per process
+# (tracking URI, sweep) -> (experiment id, whether its description was applied), per process
+_SWEEP_EXPERIMENTS: dict[tuple[str, str], tuple[str, bool]] = {}
 
 
-def _sweep_experiment(client: MlflowClient, tracking_uri: str, sweep_id: str | int) -> str:
+def _sweep_experiment(client: MlflowClient, tracking_uri: str, sweep_id: str | int,
+                      experiment: SweepExperiment | None = None) -> str:
+    """The sweep's experiment id, looked up once per process (and once more when a caller first
+    brings its description: an experiment found bare gets its tags then)."""
     key = (tracking_uri, str(sweep_id))
-    if key not in _SWEEP_EXPERIMENTS:
-        _SWEEP_EXPERIMENTS[key] = experiment_for_sweep(client, sweep_id)
-    return _SWEEP_EXPERIMENTS[key]
+    cached = _SWEEP_EXPERIMENTS.get(key)
+    if cached is None or (experiment is not None and not cached[1]):
+        found = experiment_for_sweep(client, sweep_id, experiment=experiment)
+        _SWEEP_EXPERIMENTS[key] = (found, experiment is not None)
+        return found
+    return cached[0]
 
 
 def finish_run(tracking_uri: str, run_id: str, succeeded: bool) -> None:

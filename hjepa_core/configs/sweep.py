@@ -77,6 +77,9 @@ class SweepSpec(StrictModel):
                                        description="field path -> the values it takes")
     seeds: list[Seed] = Field(default_factory=lambda: [0], min_length=1, max_length=MAX_SEEDS)
     priority: int = Field(0, ge=-MAX_PRIORITY, le=MAX_PRIORITY, description="scheduling only: higher runs first")
+    study: str | None = Field(None, min_length=1, max_length=MAX_NAME_LENGTH,
+                              description="the study this sweep belongs to, shared by the sweeps submitted together "
+                                          "(`hjepa demo` sets one): a tag on the sweep's MLflow experiment and runs")
 
     @field_serializer("base")
     def _base_as_written(self, base: ExperimentSpec) -> dict[str, Any]:

@@ -1,7 +1,8 @@
 """`hjepa runs`: list runs, filtered by sweep, status, spec fields and metric thresholds.
 
 `--columns` picks what each row shows, by name: a run field (id, sweep_id, owner, status, seed), a
-grid parameter (model.preset) or a metric (success_rate). `--csv` writes the page as CSV, the table
+grid parameter (model.preset) or a metric (success_rate, or eval/success_rate as MLflow names it:
+`workers.metric_names`). `--csv` writes the page as CSV, the table
 `hjepa fit --csv` reads:
 
     hjepa runs --sweep 1 --limit 1000 --csv --columns params,trajectories,model.levels,success_rate > runs.csv
@@ -17,6 +18,7 @@ from typing import Any
 
 from service.cli.pages import add_page_arguments, footer
 from service.client import ApiError, Client
+from workers.metric_names import stored_name
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,7 +55,7 @@ def cell(run: dict[str, Any], column: str) -> Any:
         return run[column]
     if column in run["params"]:
         return run["params"][column]
-    return run["metrics"].get(column, "")
+    return run["metrics"].get(stored_name(column), "")  # `eval/success_rate` as MLflow names it: `success_rate`
 
 
 def default_columns(items: list[dict]) -> list[str]:

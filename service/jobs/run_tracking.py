@@ -11,6 +11,7 @@ its `hjepa.run_key` tag), so a restarted scheduler finds the run instead of dupl
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -21,7 +22,7 @@ from typing import Any
 from service.jobs.run_records import RunRecords
 from service.settings import SchedulerConfig
 from service.jobs.states import RUN_FINAL, RunStatus
-from workers.tracking import fail_fast_http, finish_run, start_tracked_run
+from workers.tracking import SweepExperiment, fail_fast_http, finish_run, start_tracked_run
 from workers.uris import SQLITE_PREFIX
 
 log = logging.getLogger("hjepa.scheduler")
@@ -41,6 +42,7 @@ class RunTracking:
         threads = 1 if tracking_uri.startswith(SQLITE_PREFIX) else config.tracking_threads
         self.pool = ThreadPoolExecutor(threads, thread_name_prefix="hjepa-tracking")
         self.known: dict[int, str] = {}  # run row id -> MLflow run id
+        self.experiments: dict[int, SweepExperiment | None] = {}  # sweep id -> its experiment's description
         self.unfinished: set[int] = set()  # final runs whose MLflow run has not been ended yet
         self.down_until = 0.0
         self.last_error: str | None = None
@@ -82,7 +84,7 @@ class RunTracking:
                     mlflow_id = start_tracked_run(
                         self.tracking_uri, run.sweep_id, str(run.id), {**run.spec, "seed": run.seed},
                         tags={"owner": run.owner, "spec_hash": run.spec_hash, "seed": run.seed},
-                        run_name=run_name(run.sweep_name, run.cell, run.params, run.seed))
+                        run_name=run_name(run.spec, run.params, run.seed), experiment=self._experiment(run.sweep_id))
                     self.runs.set_mlflow_run_id(run.id, mlflow_id)
                 except Exception as error:  # unreachable server, locked store: the stage runs untracked
                     self._down(error)
@@ -90,6 +92,16 @@ class RunTracking:
             with self._lock:
                 self.known[run_id] = mlflow_id
             return mlflow_id
+
+    def _experiment(self, sweep_id: int) -> SweepExperiment | None:
+        """What the sweep's MLflow experiment shows (description, view, study), read once per sweep."""
+        with self._lock:
+            if sweep_id in self.experiments:
+                return self.experiments[sweep_id]
+        experiment = self.runs.sweep_experiment(sweep_id)
+        with self._lock:
+            self.experiments[sweep_id] = experiment
+        return experiment
 
     def finish(self, run_ids: Collection[int]) -> None:
         """End the MLflow runs of those of `run_ids` that reached a final state (in the pool)."""
@@ -136,7 +148,45 @@ class RunTracking:
         self._finish_pending()
 
 
-def run_name(sweep_name: str, cell: int, params: dict[str, Any], seed: int) -> str:
-    """The MLflow run's name: the sweep, the cell's grid values (last path part) and the seed."""
-    values = " ".join(f"{path.rsplit('.', 1)[-1]}={value}" for path, value in params.items())
-    return f"{sweep_name} #{cell} {values} seed={seed}".replace("  ", " ")
+# Grid axes the run name always shows, in this order, whether or not the grid varies them: what tells a
+# study's runs apart at a glance. Any other grid axis follows as `name=value`.
+NAMED_FIELDS = (("model.preset", ""), ("model.levels", "L"), ("data.fraction", "D"))
+
+
+def run_name(spec: dict[str, Any], params: dict[str, Any], seed: int) -> str:
+    """The MLflow run's name: the cell and the seed, short enough for the runs table, e.g.
+    `micro L2 D0.5 s3` (the model preset, its levels, the data fraction, then any other grid value
+    as `stride=4`, then the seed). The experiment is the sweep's, so the sweep's name is not
+    repeated. Unique within a sweep: every grid axis is shown, and its values by `name_value`,
+    which tells apart any two values a grid may hold (they are distinct as JSON)."""
+    parts = []
+    for path, prefix in NAMED_FIELDS:
+        value = params[path] if path in params else _field(spec, path)
+        if value is not None or path in params:
+            parts.append(prefix + name_value(value))
+    shown = {path for path, _ in NAMED_FIELDS}
+    others = [path for path in params if path not in shown]
+    for path in others:
+        last = path.rsplit(".", 1)[-1]
+        label = last if sum(p.rsplit(".", 1)[-1] == last for p in others) == 1 else path
+        parts.append(f"{label}={name_value(params[path])}")
+    return " ".join([*parts, f"s{seed}"])
+
+
+def name_value(value: Any) -> str:
+    """A grid value as a run name shows it: text as it is unless it would read as another value
+    (a number, true, null, a list: then quoted), everything else as compact JSON."""
+    if isinstance(value, str):
+        try:
+            json.loads(value)
+        except ValueError:
+            return value if value and " " not in value else json.dumps(value)
+        return json.dumps(value)
+    return json.dumps(value, separators=(",", ":"), sort_keys=True)
+
+
+def _field(spec: dict[str, Any], path: str) -> Any:
+    value: Any = spec
+    for part in path.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    return value

@@ -28,7 +28,7 @@ def test_plain_ray_tracked_by_hand_leaves_the_runs_the_service_would(local_ray, 
         assert run.info.status == "FINISHED"  # ended once its last stage finished
         assert run.data.tags[RUN_KEY_TAG].startswith(f"test/{spec['name']}/")
         assert run.data.tags["owner"] == "plain-ray"
-        assert run.data.metrics["episodes"] == spec["base"]["evaluation"]["episodes"]
+        assert run.data.metrics["eval/episodes"] == spec["base"]["evaluation"]["episodes"]
         assert run.data.tags["artifact.evaluation"].startswith("file://")
     # Every spec field as a param, as the service logs them (the seed included).
     assert learned.data.params == flatten_params({**planned_spec(specs[0]), "seed": 0})
@@ -37,7 +37,7 @@ def test_plain_ray_tracked_by_hand_leaves_the_runs_the_service_would(local_ray, 
     # The learned chain's stages logged into its run: the dataset link, the training curve, the checkpoint.
     assert learned.data.tags["artifact.dataset"].startswith("file://")
     assert learned.data.tags["artifact.checkpoint"].endswith("/final.pt")
-    steps = [m.step for m in client.get_metric_history(learned.info.run_id, "loss")]
+    steps = [m.step for m in client.get_metric_history(learned.info.run_id, "train/loss")]
     train = specs[0]["base"]["train"]
     assert steps == list(range(0, train["steps"], train["log_every"]))
 

@@ -80,9 +80,17 @@ def test_a_sweep_goes_through_the_api_queue_scheduler_and_ray(local_ray, service
         params = tracked.data.params
         assert params["model.preset"] == "nano" and params["seed"] == str(run.seed)
         assert params["data.fraction"] == str(run.params["data.fraction"])
-        assert tracked.data.metrics["success_rate"] == metrics["success_rate"]
-        assert sorted(m.step for m in client.get_metric_history(run.mlflow_run_id, "loss")) == [0, 1, 2, 3]
+        # MLflow names them by stage (SQL keeps the stage's own names): workers.metric_names
+        assert tracked.data.metrics["eval/success_rate"] == metrics["success_rate"]
+        assert sorted(m.step for m in client.get_metric_history(run.mlflow_run_id, "train/loss")) == [0, 1, 2, 3]
+        assert "success_rate" not in tracked.data.metrics and "loss" not in tracked.data.metrics
         assert tracked.data.tags["artifact.checkpoint"].endswith("/final.pt")
+        assert "checkpoint/final.pt" in {f.path for f in client.list_artifacts(run.mlflow_run_id, "checkpoint")}
+        assert tracked.data.tags["mlflow.user"] == "e2e"  # the UI's "Created by"
+        assert tracked.info.run_name == f"nano L2 D{run.params['data.fraction']} s{run.seed}"
+    experiment = client.get_experiment_by_name(experiment_name(sweep_id))
+    assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"  # opens on the runs table
+    assert experiment.tags["mlflow.note.content"].startswith(f"**e2e** (sweep {sweep_id}, submitted by e2e, 4 runs)")
 
 
 def test_a_stage_that_refuses_its_input_fails_once_and_fails_its_run(local_ray, service):
@@ -140,9 +148,9 @@ def test_an_mlflow_outage_fails_no_job_and_sql_keeps_every_metric(local_ray, tmp
 
     [tracked] = mlflow_runs(service, sweep_id)  # created once MLflow answered, never duplicated
     assert tracked.info.run_id == run.mlflow_run_id and tracked.data.tags[RUN_KEY_TAG] == str(run.id)
-    history = service.mlflow().get_metric_history(run.mlflow_run_id, "loss")
+    history = service.mlflow().get_metric_history(run.mlflow_run_id, "train/loss")
     assert sorted(m.step for m in history) == list(range(steps))  # the logger caught up after the cut
-    assert tracked.data.metrics["success_rate"] == metrics["success_rate"]
+    assert tracked.data.metrics["eval/success_rate"] == metrics["success_rate"]
     assert "dataset_trajectories" not in tracked.data.metrics  # that stage ran while MLflow was away
 
 

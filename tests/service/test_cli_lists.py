@@ -64,6 +64,11 @@ def test_runs_csv_with_columns_is_the_table_fit_csv_reads(db, as_alice, tmp_path
     assert cli(["runs", "--sweep", str(created["sweep_id"]), "--columns", "id,success_rate"], as_alice) == 0
     table = capsys.readouterr().out.splitlines()
     assert table[0].split() == ["id", "success_rate"] and "0.25" in "\n".join(table)
+    # the name MLflow shows (workers.metric_names) picks the same column and filters the same runs
+    assert cli(["runs", "--sweep", str(created["sweep_id"]), "--columns", "id,eval/success_rate",
+                "--metric", "eval/success_rate>=0.2"], as_alice) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split() == ["id", "eval/success_rate"] and table[1].split() == [str(first), "0.25"]
 
     assert cli(["runs", "--sweep", str(created["sweep_id"]), "--csv", "--limit", "1"], as_alice) == 0
     captured = capsys.readouterr()

@@ -134,8 +134,10 @@ def test_train_then_evaluate_through_ray_with_mlflow(collected, store_uri, track
     client = client_for(tracking["tracking_uri"])
     run_id = tracking["run_ids"][0]
     assert "loss" in trained["metrics"]
-    assert sorted(m.step for m in client.get_metric_history(run_id, "loss")) == [0, 1, 2, 3]  # log_every=1
+    assert sorted(m.step for m in client.get_metric_history(run_id, "train/loss")) == [0, 1, 2, 3]  # log_every=1
     assert client.get_run(run_id).data.tags["artifact.checkpoint"] == store.uri_for("checkpoint/t1") + "/final.pt"
+    [uploaded] = client.list_artifacts(run_id, "checkpoint")  # a copy that opens from the run page, besides the link
+    assert uploaded.path == "checkpoint/final.pt" and uploaded.file_size == (checkpoint_dir / "final.pt").stat().st_size
 
     evaluated = ray.get(run_evaluate.options(**ray_options(SMALL)).remote(EVALUATE, "e1", "t1", store_uri, tracking))
     assert 0.0 <= evaluated["metrics"]["success_rate"] <= 1.0 and evaluated["step"] == 2  # after 2 episodes
@@ -143,7 +145,10 @@ def test_train_then_evaluate_through_ray_with_mlflow(collected, store_uri, track
     media = list((store.open_dir("evaluation/e1", verify=True) / "media").glob("*.gif"))
     assert len(media) == 1
     assert [f.path for f in client.list_artifacts(run_id, "media")] == [f"media/{media[0].name}"]
-    assert client.get_run(run_id).data.metrics["success_rate"] == evaluated["metrics"]["success_rate"]
+    logged = client.get_run(run_id).data.metrics  # namespaced by stage in MLflow, as they are in SQL in the result
+    assert logged["eval/success_rate"] == evaluated["metrics"]["success_rate"] and "success_rate" not in logged
+    episodes = client.get_metric_history(run_id, "eval/episode/success")  # one point per episode
+    assert sorted(m.step for m in episodes) == [0, 1] and "eval/episode/final_distance" in logged
     for job in ("c1", "t1", "e1"):  # published work keeps no resume mark behind
         assert store.mark(f"tracked/{job}")
         store.unmark(f"tracked/{job}")
@@ -218,12 +223,12 @@ def test_training_killed_by_sigkill_is_retried_by_ray_and_resumes(collected, sto
 
 def test_only_a_repeated_execution_reads_its_runs_back_before_logging(store_uri, tracking):
     store = open_store(store_uri)
-    first = stage_logger(tracking, store, "job-r")
-    again = stage_logger(tracking, store, "job-r")  # a Ray or queue retry of the same job
+    first = stage_logger(tracking, store, "job-r", "train")
+    again = stage_logger(tracking, store, "job-r", "train")  # a Ray or queue retry of the same job
     try:
         assert (first.resume, again.resume) == (False, True)
     finally:
         first.close(timeout=5)
         again.close(timeout=5)
-    assert isinstance(stage_logger(None, store, "job-untracked"), NullLogger)
+    assert isinstance(stage_logger(None, store, "job-untracked", "train"), NullLogger)
     assert store.mark("tracked/job-untracked")  # an untracked execution leaves no mark

@@ -1,18 +1,25 @@
 """MLflow tracking against the embedded local store and a real `mlflow server` process."""
 
+import functools
 import json
 import sqlite3
 from contextlib import closing
 from pathlib import Path
 
 import pytest
+import yaml
 from mlflow import MlflowClient
 
 from hjepa_core.configs.base import StrictModel
 from workers.metric_logger import MlflowMetricLogger
+from workers.metric_names import stored_name, tracked_name
 from workers.tracking import (
     CONFIG_ARTIFACT,
+    GRID_VIEW_ID,
+    MAX_EXPERIMENT_TAG_LENGTH,
     RUN_KEY_TAG,
+    STUDY_TAG,
+    SweepExperiment,
     ParamConflictError,
     client_for,
     code_version,
@@ -21,9 +28,11 @@ from workers.tracking import (
     experiment_name,
     finish_run,
     flatten_params,
+    grid_view_url,
     journal_in_wal,
     log_params_once,
     start_tracked_run,
+    sweep_description,
 )
 
 
@@ -258,3 +267,79 @@ def test_an_existing_store_is_switched_to_wal_and_a_locked_one_left_as_it_is(tmp
         holder.execute("ROLLBACK")
     assert "stays in its journal mode" in caplog.text
     assert journal_mode(locked) == "delete"
+
+
+# -- what the MLflow UI reads: the experiment's kind, description and saved view; the run's user --------
+
+SWEEP_SPEC = {"name": "demo-reach-levels2", "base": {"task": "reach", "model": {"preset": "micro"}},
+              "grid": {"model.preset": ["nano", "micro"], "data.fraction": [0.5, 1.0]}, "seeds": [0, 1],
+              "priority": 0, "study": "scaling-2026"}
+
+
+def test_a_sweep_experiment_is_a_model_training_experiment_with_its_yaml_view_and_study(tracking_uri):
+    experiment = SweepExperiment.of_sweep("s20", SWEEP_SPEC, owner="alice", runs=8)
+    run_id = start_tracked_run(tracking_uri, "s20", "run-s20", Spec(), TAGS, run_name="micro L2 D0.5 s3",
+                               experiment=experiment.model_dump())  # as JSON, as it crosses processes
+    client = client_for(tracking_uri)
+    run = client.get_run(run_id)
+    found = client.get_experiment(run.info.experiment_id)
+    tags = found.tags
+    assert tags["mlflow.experimentKind"] == "custom_model_development"  # MLflow 3's UI: the runs table first
+    note = tags["mlflow.note.content"]
+    assert note.startswith("**demo-reach-levels2** (sweep s20, submitted by alice, 8 runs)")
+    assert "`model.preset` (2) x `data.fraction` (2)" in note and "Study: `scaling-2026`" in note
+    yaml_text = note.split("```yaml\n", 1)[1].rsplit("\n```", 1)[0]
+    assert yaml.safe_load(yaml_text) == SWEEP_SPEC  # the sweep's spec, whole, as YAML
+    assert tags[STUDY_TAG] == "scaling-2026" and tags["hjepa.sweep_name"] == "demo-reach-levels2"
+    view = json.loads(tags[f"mlflow.sharedViewState.{GRID_VIEW_ID}"])
+    state = json.loads(view["state"])
+    assert view["name"] == "hjepa: grid and success" and isinstance(view["createdAt"], int)
+    assert state["selectedColumns"] == ["params.`model.preset`", "params.`data.fraction`", "params.`seed`",
+                                        "metrics.`eval/success_rate`"]
+    assert state["orderByKey"] == "metrics.`eval/success_rate`" and state["orderByAsc"] is False
+    assert grid_view_url("http://127.0.0.1:5000/", found.experiment_id) == (
+        f"http://127.0.0.1:5000/#/experiments/{found.experiment_id}?viewStateShareKey={GRID_VIEW_ID}")
+    assert run.info.run_name == "micro L2 D0.5 s3"
+    assert run.data.tags["mlflow.user"] == "alice" and run.data.tags[STUDY_TAG] == "scaling-2026"
+
+
+def test_an_older_experiment_gets_what_it_lacks_and_keeps_what_was_edited(local_store):
+    client = client_for(local_store)
+    experiment_id = experiment_for_sweep(client, "s21")  # as a fit or an older version made it: bare
+    assert "mlflow.experimentKind" not in client.get_experiment(experiment_id).tags
+    client.set_experiment_tag(experiment_id, "mlflow.note.content", "edited in the UI")
+    described = SweepExperiment.of_sweep("s21", SWEEP_SPEC)
+    assert experiment_for_sweep(client, "s21", experiment=described) == experiment_id
+    tags = client.get_experiment(experiment_id).tags
+    assert tags["mlflow.experimentKind"] == "custom_model_development" and tags[STUDY_TAG] == "scaling-2026"
+    assert tags["mlflow.note.content"] == "edited in the UI"
+
+
+def test_a_long_sweep_spec_is_cut_to_what_mlflow_stores():
+    spec = {**SWEEP_SPEC, "grid": {"train.lr": [i * 1.01e-5 for i in range(1, 1000)], "data.fraction": [0.5, 1.0]},
+            "base": {"task": "reach", "notes": "x" * 10_000}}
+    note = sweep_description(11, spec)
+    assert len(note) <= MAX_EXPERIMENT_TAG_LENGTH and "cut here: the whole spec is GET /sweeps/11" in note
+    assert note.endswith("```")
+
+
+def test_a_stage_logger_names_metrics_by_stage_in_mlflow(local_store):
+    run_id = new_run(local_store, "s22")
+    with MlflowMetricLogger(local_store, run_id, namespace=functools.partial(tracked_name, "evaluate")) as logger:
+        logger.log_metrics({"episode_success": 1.0}, 0)
+        logger.log_metrics({"success_rate": 0.5}, 1)
+    with MlflowMetricLogger(local_store, run_id, namespace=functools.partial(tracked_name, "train")) as logger:
+        logger.log_metrics({"loss": 0.25}, 0)
+    assert logger.last == {"loss": 0.25}  # what the stage reported, by its own names
+    assert client_for(local_store).get_run(run_id).data.metrics == {
+        "eval/episode/success": 1.0, "eval/success_rate": 0.5, "train/loss": 0.25}
+
+
+@pytest.mark.parametrize(("stage", "bare", "tracked"), [
+    ("train", "loss", "train/loss"), ("train", "probe_rank_corr_flat", "train/probe_rank_corr_flat"),
+    ("evaluate", "success_rate", "eval/success_rate"), ("evaluate", "episode_success", "eval/episode/success"),
+    ("evaluate", "episode_final_distance", "eval/episode/final_distance"), ("collect", "dataset_bytes", "dataset_bytes"),
+])
+def test_metric_names_map_both_ways(stage, bare, tracked):
+    assert tracked_name(stage, bare) == tracked
+    assert stored_name(tracked) == bare and stored_name(bare) == bare
