@@ -28,7 +28,8 @@ still queued or running, failed or cancelled are left out and counted in `select
 Runs whose planner uses no world model (mpc, oracle, random) have no P, D or L; with any of those
 factors they are left out, and counted. The fit, its plot (PNG) and the table are written to the
 artifact store under `fit/{key}` (the key is the content hash of the request and the table), logged
-to MLflow as a "fit" run in the sweep's experiment, and stored as one row of `fits`. MLflow being
+to MLflow as a "fit" run in the experiment of every sweep whose runs it fitted (`log_to_mlflow`),
+and stored as one row of `fits`. MLflow being
 unreachable does not stop the fit: the row says so in `mlflow`. Bad input raises before anything is
 written: UnknownSelection (404), NothingToFit (409), FitRequestError (422, with the field's `loc`).
 Only succeeded fits are listed and are a sweep's latest fit; `get_fit` also shows queued, running
@@ -68,8 +69,9 @@ from service.db import Database
 from service.tables import MAX_ID, NAME_LENGTH, ExperimentSpecRecord, Fit, Run, Sweep, User
 from service.settings import Settings
 from service.jobs.states import FitStatus, RunStatus
+from workers.metric_names import SUCCESS_RATE, stored_name
 
-SUCCESS_METRIC = "success_rate"  # summarize_episodes: share of episodes ending within the threshold
+SUCCESS_METRIC = SUCCESS_RATE  # summarize_episodes: share of episodes ending within the threshold
 EPISODES_METRIC = "episodes"  # summarize_episodes: episodes evaluated
 PARAMS_METRIC = FACTOR_METRICS["P"]  # P as the train stage reports it
 TRAJECTORIES_METRIC = FACTOR_METRICS["D"]  # D as the train stage reports it
@@ -87,7 +89,6 @@ FIT_KIND = "fit"  # artifact kind: fit/{key}
 PLOT_FILE = "plot.png"
 FIT_FILE = "fit.json"
 FIT_KEY_LENGTH = 32
-FITS_EXPERIMENT = "hjepa/fits"  # MLflow experiment of fits whose runs span several sweeps
 FIT_RUN_TAG = "hjepa.kind"
 
 
@@ -145,9 +146,16 @@ class FitRequest(StrictModel):
             raise ValueError("give sweep_id, runs (a run filter) or both")
         return self
 
+    @field_validator("target")
+    @classmethod
+    def _stored_target(cls, target: str) -> str:
+        """A metric named as MLflow shows it (`eval/success_rate`) is the stored one (`success_rate`)."""
+        return stored_name(target)
+
     @field_validator("factors")
     @classmethod
     def _known_factors(cls, factors: list[str]) -> list[str]:
+        factors = [name if name.startswith(SPEC_PREFIX) else stored_name(name) for name in factors]
         for name in factors:
             if not name or len(name) > NAME_LENGTH:
                 raise ValueError(f"factor names are 1 to {NAME_LENGTH} characters, got {name!r}")
@@ -393,11 +401,17 @@ def compute_fit(settings: Settings, owner: str, request: FitRequest, table: RunT
     document = {"key": key, "request": request_doc, "fit": result, "run_ids": table.run_ids,
                 "table": table.columns, "selection": table.selection}
     plot_uri, plot_note = write_artifact(settings, key, document, png)
-    experiment_sweep = request.sweep_id or (table.sweep_ids[0] if len(table.sweep_ids) == 1 else None)
-    mlflow = log_to_mlflow(settings.mlflow_tracking_uri, experiment_sweep, key, owner, request, result, png)
+    mlflow = log_to_mlflow(settings.mlflow_tracking_uri, fit_sweeps(request, table), key, owner, request, result, png)
     diagnostics = {"key": key, "selection": table.selection, "table": table.columns, "mlflow": mlflow,
                    "plot": {"note": plot_note} if plot_note else {}}
     return ComputedFit(result, diagnostics, plot_uri)
+
+
+def fit_sweeps(request: FitRequest, table: RunTable) -> list[int]:
+    """The sweeps whose MLflow experiments get the fit: every sweep whose runs it fitted (the requested
+    sweep first)."""
+    first = [request.sweep_id] if request.sweep_id is not None else []
+    return first + [s for s in table.sweep_ids if s not in first]
 
 
 def result_columns(computed: ComputedFit) -> dict[str, Any]:
@@ -489,14 +503,36 @@ def write_artifact(settings: Settings, key: str, document: dict[str, Any], png: 
         return None, f"plot not stored: the artifact root {settings.artifact_root!r} refused it ({error})"
 
 
-def log_to_mlflow(tracking_uri: str, sweep_id: int | None, key: str, owner: str, request: FitRequest,
+def log_to_mlflow(tracking_uri: str, sweep_ids: Sequence[int], key: str, owner: str, request: FitRequest,
                   result: dict[str, Any], png: bytes) -> dict[str, Any]:
-    """A "fit" run in the sweep's MLflow experiment (the request as params, the estimates and
-    diagnostics as metrics, fit.json and plot.png as artifacts). Never raises: an unreachable
-    server gives {"logged": False, "error": ...}."""
+    """The fit as a "fit" run in the MLflow experiment of each sweep whose runs it fitted, so every
+    sweep's experiment lists the fits its runs are in (a fit across sweeps appears in each, as one
+    run per experiment, the same in all): the request as params, the estimates and diagnostics as
+    `fit/...` metrics, fit.json and plot.png as artifacts, the owner as its user and the sweep's study
+    as a tag. Never raises: an unreachable server gives {"logged": False, "error": ...}. `run_id` and
+    `experiment_id` name the first sweep's; `runs` lists them all."""
+    from workers.uris import absolute_uri
+
+    uri = absolute_uri(tracking_uri)  # the store the scheduler logs runs to
+    try:
+        runs = [_log_fit_run(uri, sweep_id, key, owner, request, result, png) for sweep_id in sweep_ids]
+    except Exception as error:  # noqa: BLE001 - MLflow down must not lose the fit
+        return {"logged": False, "tracking_uri": uri, "error": f"MLflow unreachable: {type(error).__name__}: "
+                                                              f"{str(error)[:300]}"}
+    first = runs[0] if runs else {}
+    return {"logged": bool(runs), "tracking_uri": uri, "experiment_id": first.get("experiment_id"),
+            "run_id": first.get("run_id"), "runs": runs}
+
+
+def _log_fit_run(uri: str, sweep_id: int, key: str, owner: str, request: FitRequest, result: dict[str, Any],
+                 png: bytes) -> dict[str, Any]:
     from mlflow.entities import Metric
 
+    from workers.metric_names import FIT
     from workers.tracking import (
+        NOTE_TAG,
+        STUDY_TAG,
+        USER_TAG,
         client_for,
         code_version,
         ensure_run,
@@ -505,39 +541,33 @@ def log_to_mlflow(tracking_uri: str, sweep_id: int | None, key: str, owner: str,
         flatten_params,
         log_params_once,
     )
-    from workers.uris import absolute_uri
 
     fail_fast_http()
-    uri = absolute_uri(tracking_uri)  # the store the scheduler logs runs to
-    try:
-        client = client_for(uri)
-        experiment_id = experiment_for_sweep(client, sweep_id) if sweep_id else _fits_experiment(client)
-        tags = {"sweep": sweep_id or "", "owner": owner, "spec_hash": key, "seed": request.config.seed,
-                "code_version": code_version(), FIT_RUN_TAG: FIT_KIND}
-        run_id = ensure_run(client, experiment_id, f"fit-{key}", tags,
-                            run_name=f"fit {request.target} ~ {' + '.join(request.factors)}")
-        log_params_once(client, run_id, flatten_params(request.model_dump(mode="json")))
-        now = int(time.time() * 1000)
-        values = {name: est["value"] for name, est in result["params"].items()}
-        values |= {name: result[name] for name in ("r2", "r2_unweighted", "rmse", "loo_rmse", "n_points")}
-        client.log_batch(run_id, metrics=[Metric(k, float(v), now, 0) for k, v in values.items() if v is not None])
-        client.log_dict(run_id, result, FIT_FILE)
-        with tempfile.TemporaryDirectory() as tmp:
-            (Path(tmp) / PLOT_FILE).write_bytes(png)
-            client.log_artifact(run_id, str(Path(tmp) / PLOT_FILE))
-        client.set_terminated(run_id, status="FINISHED")
-        return {"logged": True, "tracking_uri": uri, "experiment_id": experiment_id, "run_id": run_id}
-    except Exception as error:  # noqa: BLE001 - MLflow down must not lose the fit
-        return {"logged": False, "tracking_uri": uri, "error": f"MLflow unreachable: {type(error).__name__}: "
-                                                              f"{str(error)[:300]}"}
+    client = client_for(uri)
+    experiment_id = experiment_for_sweep(client, sweep_id)
+    study = client.get_experiment(experiment_id).tags.get(STUDY_TAG)
+    tags = {"sweep": sweep_id, "owner": owner, USER_TAG: owner, "spec_hash": key, "seed": request.config.seed,
+            "code_version": code_version(), FIT_RUN_TAG: FIT_KIND, NOTE_TAG: fit_note(request, result)}
+    tags |= {STUDY_TAG: study} if study else {}
+    run_id = ensure_run(client, experiment_id, f"fit-{key}", tags,
+                        run_name=f"fit {request.transform.replace('x', request.target)} ~ {' + '.join(request.factors)}")
+    log_params_once(client, run_id, flatten_params(request.model_dump(mode="json")))
+    now = int(time.time() * 1000)
+    values = {name: est["value"] for name, est in result["params"].items()}
+    values |= {name: result[name] for name in ("r2", "r2_unweighted", "rmse", "loo_rmse", "n_points")}
+    client.log_batch(run_id, metrics=[Metric(FIT + k, float(v), now, 0) for k, v in values.items() if v is not None])
+    client.log_dict(run_id, result, FIT_FILE)
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / PLOT_FILE).write_bytes(png)
+        client.log_artifact(run_id, str(Path(tmp) / PLOT_FILE))
+    client.set_terminated(run_id, status="FINISHED")
+    return {"sweep_id": sweep_id, "experiment_id": experiment_id, "run_id": run_id}
 
 
-def _fits_experiment(client: Any) -> str:
-    """The experiment of fits over runs of several sweeps (artifacts beside a local store, like a sweep's)."""
-    from workers.tracking import local_artifact_location
-
-    found = client.get_experiment_by_name(FITS_EXPERIMENT)
-    if found is not None:
-        return found.experiment_id
-    location = local_artifact_location(str(client.tracking_uri), FIT_KIND + "s")
-    return client.create_experiment(FITS_EXPERIMENT, artifact_location=location)
+def fit_note(request: FitRequest, result: dict[str, Any]) -> str:
+    """The fit run's description: what was fitted over which runs, and the exponents."""
+    params = result.get("params", {})
+    shown = ", ".join(f"{name} = {est['value']:.3g}" if est.get("identified") and est.get("value") is not None
+                      else f"{name} not identified" for name, est in params.items() if name.startswith("alpha_"))
+    return (f"Eq. 15 fit of {request.transform.replace('x', request.target)} over factors "
+            f"{', '.join(request.factors)} ({result.get('n_points', '?')} runs). {shown}.")

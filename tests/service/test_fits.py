@@ -29,6 +29,7 @@ from service.jobs.states import RunStatus
 from service.sweeps import plan_sweep
 from tests.service.conftest import API_LIMITS
 from tests.service.helpers import row_counts, submit
+from workers.tracking import experiment_name
 
 BOOTSTRAP = 100
 EPISODES = 200
@@ -139,8 +140,11 @@ def test_round_trip_recovers_the_law_and_serves_it_back(client, members, db, law
 
     assert stored["mlflow"]["logged"] is True, stored["mlflow"]
     tracked = MlflowClient(tracking_uri=stored["mlflow"]["tracking_uri"]).get_run(stored["mlflow"]["run_id"])
-    assert tracked.data.metrics["alpha_P"] == pytest.approx(fit["params"]["alpha_P"]["value"])
+    assert tracked.data.metrics["fit/alpha_P"] == pytest.approx(fit["params"]["alpha_P"]["value"])
     assert tracked.data.tags["sweep"] == str(sweep_id) and tracked.data.params["target"] == "success_rate"
+    assert tracked.data.tags["mlflow.user"] == "bob" and tracked.info.run_name == "fit 1-success_rate ~ P + D + L"
+    experiment = MlflowClient(tracking_uri=mlflow_uri).get_experiment(tracked.info.experiment_id)
+    assert experiment.name == experiment_name(sweep_id)  # the sweep's own experiment
     artifacts = {a.path for a in MlflowClient(tracking_uri=mlflow_uri).list_artifacts(tracked.info.run_id)}
     assert {"plot.png", "fit.json"} <= artifacts
 
@@ -184,6 +188,25 @@ def test_a_run_filter_can_span_several_sweeps(client, members, db, law_sweep):
     level1_index = [i for i, run in enumerate(law_sweep[0].runs) if run.params["model.levels"] == 1]
     assert one.json()["run_ids"] == [second_runs[i] for i in level1_index]
     assert both.json()["run_ids"] == [first_runs[i] for i in level1_index] + [second_runs[i] for i in level1_index]
+    # A fit across sweeps is a run in each sweep's MLflow experiment (the first one's is `run_id`).
+    logged = both.json()["mlflow"]
+    assert [r["sweep_id"] for r in logged["runs"]] == [first, second] and logged["run_id"] == logged["runs"][0]["run_id"]
+    mlflow = MlflowClient(tracking_uri=logged["tracking_uri"])
+    for entry in logged["runs"]:
+        run = mlflow.get_run(entry["run_id"])
+        assert mlflow.get_experiment(run.info.experiment_id).name == experiment_name(entry["sweep_id"])
+        assert run.data.tags["hjepa.kind"] == "fit" and "fit/alpha_P" in run.data.metrics
+
+
+def test_a_metric_named_as_mlflow_shows_it_selects_and_fits_the_stored_one(client, members, db, law_sweep):
+    alice = members["alice"]
+    sweep_id, run_ids = store_law_sweep(db, alice.user, law_sweep, seed=3)
+    plain = post_fit(client, alice, sweep_id=sweep_id, factors=["P", "D"], runs={"metric": ["success_rate>=0"]})
+    named = post_fit(client, alice, sweep_id=sweep_id, factors=["P", "D"], target="eval/success_rate",
+                     runs={"metric": ["eval/success_rate>=0"]})
+    assert plain.status_code == named.status_code == 201, (plain.text, named.text)
+    assert named.json()["run_ids"] == plain.json()["run_ids"] and named.json()["request"]["target"] == "success_rate"
+    assert named.json()["fit"]["params"] == plain.json()["fit"]["params"]
 
 
 def test_bad_requests_name_the_problem_and_write_nothing(client, members, db, law_sweep):
