@@ -11,7 +11,8 @@ Modules: analysis (`fit_scaling_law`: validate, fit, bootstrap, diagnose, warn),
 inputs (validation, information weights), objectives (which solver serves config.objective), solver
 (`wls`: the variable-projection solver), nnls (batched exact NNLS), huber_log (`huber-log`:
 Chinchilla's Approach 3) and lbfgs (its batched L-BFGS), bootstrap (resampled runs), diagnostics,
-identifiability, result, plot.
+identifiability, result, plot; suggest (`suggest_cells`: the next cells whose runs would shrink the
+exponents' intervals most, from the fit's bootstrap draws).
 """
 
 from hjepa_core.configs.scaling import ScalingFitConfig
