@@ -5,7 +5,8 @@
                           # True: a queued fit (202); GET /fits/{id} until it succeeded or failed
 
 The size rule: a fit costs about (1 + bootstrap resamples + the runs, under leave-one-out) refits,
-each over the runs fitted (`fit_work`). Up to `settings.fit_sync_max_work` it runs inside the
+each over the runs fitted, a `huber-log` refit counting as OBJECTIVE_WORK["huber-log"] `wls` ones
+(`fit_work`). Up to `settings.fit_sync_max_work` it runs inside the
 request, as before; above it, or whenever the client prefers (`Prefer: respond-async`), it is queued
 and a fit worker runs it (`service.jobs.fit_worker`). Both ways the runs are selected and checked in
 the request, so bad input is a 4xx at once, never a failed job.
@@ -13,6 +14,7 @@ the request, so bad input is a 4xx at once, never a failed job.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +26,11 @@ from service.settings import Settings
 from service.tables import User
 
 
+# What one refit of each objective costs, in wls refits. Measured on this 2-core machine: the default
+# fit (1,000 resamples with leave-one-out) of 240 runs took 5.2 s with huber-log against 1.0 s with wls.
+OBJECTIVE_WORK: dict[str, float] = {"wls": 1.0, "huber-log": 5.2}
+
+
 @dataclass(frozen=True)
 class Submitted:
     fit: dict[str, Any]  # the stored fit (fits.fit_dict), or the queued one (fits.fit_job_dict)
@@ -31,10 +38,11 @@ class Submitted:
 
 
 def fit_work(config: ScalingFitConfig, runs: int) -> int:
-    """The fit's cost in refits x runs: the full-data fit, one refit per bootstrap resample and, under
-    leave-one-out, one per run, each over (about) all `runs`."""
+    """The fit's cost in wls refits x runs: the full-data fit, one refit per bootstrap resample and,
+    under leave-one-out, one per run, each over (about) all `runs`, weighted by the objective's cost
+    per refit (OBJECTIVE_WORK)."""
     refits = 1 + config.n_bootstrap + (runs if config.leave_one_out else 0)
-    return refits * runs
+    return math.ceil(refits * runs * OBJECTIVE_WORK[config.objective])
 
 
 def runs_as_job(settings: Settings, config: ScalingFitConfig, runs: int, respond_async: bool = False) -> bool:

@@ -10,18 +10,20 @@ test's settings between a "small" and a "large" request on those 72 runs.
 from __future__ import annotations
 
 import json
+import math
 import time
 
 import pytest
 import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
+from hjepa_core.configs.scaling import OBJECTIVES
 from service import fits
 from service.api.main import create_app
 from service.api.routes.fits import prefers_async
 from service.cli import build_parser
 from service.client import Client
-from service.fit_submission import fit_work
+from service.fit_submission import OBJECTIVE_WORK, fit_work
 from service.jobs.fit_queue import FitQueue
 from service.jobs.fit_worker import FitWorker
 from service.jobs.states import FitStatus
@@ -76,6 +78,16 @@ def test_the_size_rule_counts_refits_times_runs():
     assert Settings().fit_sync_max_work == 500_000  # typed and documented in settings, not a constant here
     assert prefers_async("respond-async") and prefers_async("wait=10, Respond-Async ;x=1")
     assert not prefers_async(None) and not prefers_async("return=minimal") and not prefers_async("respond-asyncx")
+
+
+def test_a_huber_log_refit_weighs_what_it_costs():
+    config = fits.FitRequest(sweep_id=1, **LARGE).config
+    huber = config.model_copy(update={"objective": "huber-log"})
+    assert set(OBJECTIVE_WORK) == set(OBJECTIVES) and OBJECTIVE_WORK["wls"] == 1.0  # each one measured
+    assert fit_work(huber, RUNS) == math.ceil(5.2 * 31 * RUNS) > 5 * fit_work(config, RUNS)
+    # the same request is small under wls and a job under huber-log
+    small = fits.FitRequest(sweep_id=1, **SMALL).config
+    assert fit_work(small, RUNS) < THRESHOLD < fit_work(small.model_copy(update={"objective": "huber-log"}), RUNS)
 
 
 def test_a_small_fit_stays_in_its_request(client, members, db, law_sweep):  # noqa: F811
