@@ -198,6 +198,10 @@ class Client:
     def sweep_fit(self, sweep_id: int) -> dict[str, Any]:
         return self.request("GET", f"/sweeps/{sweep_id}/fit")
 
+    def suggest(self, sweep_id: int, n: int = 3, rank: str = "gain") -> dict[str, Any]:
+        """GET /sweeps/{id}/suggest: the n most informative next cells, each with a sweep document."""
+        return self.request("GET", f"/sweeps/{sweep_id}/suggest", params={"n": n, "rank": rank})
+
     def fit_plot(self, fit_id: int) -> bytes:
         """The fit's plot as PNG bytes."""
         return self.response("GET", f"/fits/{fit_id}/plot.png").content

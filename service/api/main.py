@@ -16,7 +16,7 @@ from fastapi import Depends, FastAPI
 from service.api import errors
 from service.api.deps import refuse_nul_query
 from service.api.limits import BodyLimit
-from service.api.routes import artifacts, fits, health, jobs, runs, sweeps, users
+from service.api.routes import artifacts, fits, health, jobs, runs, suggestions, sweeps, users
 from service.db import Database
 from service.settings import Settings
 
@@ -57,7 +57,7 @@ def create_app(settings: Settings | None = None, services: Sequence[BackgroundSe
     app.state.services = tuple(services)
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    for module in (health, users, sweeps, runs, jobs, artifacts, fits):
+    for module in (health, users, sweeps, runs, jobs, artifacts, fits, suggestions):
         app.include_router(module.router)
 
     def openapi() -> dict:
