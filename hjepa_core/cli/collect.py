@@ -1,6 +1,7 @@
 """`hjepa collect`: run a trajectory collection locally and print its manifest summary.
 
     hjepa collect --task push --trajectories 20 --out DIR
+    hjepa collect --task reach push --obs-mode state   # one collection over both tasks (one world model)
     hjepa collect --config spec.yaml            # a CollectSpec as YAML (or JSON)
 
 Without `--out` the dataset goes to `$HJEPA_DATA_DIR/data/TASK-HASH` (default `./.hjepa/data`).
@@ -33,7 +34,9 @@ SPEC_FLAGS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, help="a CollectSpec YAML/JSON file (instead of the spec flags)")
-    parser.add_argument("--task", choices=["reach", "push"], help="the task to collect (with spec flags)")
+    parser.add_argument("--task", choices=["reach", "push"], nargs="+",
+                        help="the task to collect (with spec flags); two tasks mix them into one collection "
+                        "for one world model (trajectories alternate between them)")
     for name, kind in SPEC_FLAGS.items():
         parser.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=None,
                             help=field_help(DataConfig, name, f"data.{name}"))
@@ -52,7 +55,9 @@ def spec_from_args(args: argparse.Namespace) -> CollectSpec:
         return CollectSpec.model_validate(yaml.safe_load(args.config.read_text()))
     if not args.task:
         raise ValueError("--task (reach or push) or --config is required")
-    return DataConfig(**given).collect_spec(args.task)
+    if len(args.task) > 1:
+        given["tasks"] = args.task
+    return DataConfig(**given).collect_spec(args.task[0])
 
 
 def run(args: argparse.Namespace) -> int:

@@ -70,7 +70,9 @@ def spec_from_args(args: argparse.Namespace, model: Any | None) -> EvalSpec:
         if getattr(args, flag) is not None:
             env[field] = getattr(args, flag)
     if "task" not in env:
-        raise ValueError("env.task: give --task (reach or push); the checkpoint does not name one")
+        tasks = getattr(model, "tasks", ()) if model is not None else ()
+        trained = f"; the checkpoint was trained on {' and '.join(tasks)}" if len(tasks) > 1 else "; the checkpoint does not name one"
+        raise ValueError(f"env.task: give --task (reach or push){trained}")
     planner = dict(data.get("planner", {}))
     planner["kind"] = args.planner or planner.get("kind") or _default_kind(model)
     if planner["kind"] in LEARNED_KINDS and model is None:

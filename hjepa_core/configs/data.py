@@ -3,6 +3,12 @@
 A dataset is identified by `CollectSpec.content_hash()`. The data *fraction* is not part of it:
 fractions are nested prefixes of one collection chosen at load time (`open_dataset(path, fraction)`),
 so the 25 %, 50 % and 100 % runs of a dataset-size sweep (paper Table IV) share one collection.
+
+A collection may mix tasks (`tasks`, paper §VII-D: one world model reused across Reach and Push, only the
+goal changes). Both tasks share one scene, so their observations and actions have one layout; trajectory i
+is collected on `tasks[i % len(tasks)]`, so every prefix (every data fraction) holds the tasks in equal
+shares. A mixed collection does not depend on the task an experiment evaluates on: its `env.task` is
+always `tasks[0]`, so a Reach and a Push experiment over the same mix share one collection and one training.
 """
 
 from __future__ import annotations
@@ -10,10 +16,10 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator, model_serializer, model_validator
 
 from hjepa_core.configs.base import StrictModel
-from hjepa_core.configs.env import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE, EnvConfig
+from hjepa_core.configs.env import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE, EnvConfig, TaskName
 from hjepa_core.configs.policy import PolicyMix
 from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_TRAJECTORIES
 
@@ -23,6 +29,23 @@ DEFAULT_SHARD_SIZE = 25  # trajectories per shard: one unit of (Ray) work, a few
 DEFAULT_COMPRESSION_LEVEL = 6  # zlib default: ~5 ms per 64x64 100-step trajectory, ~50x smaller than raw
 
 _ENV_DEFAULTS = EnvConfig.model_fields  # one source of truth for episode_steps, image_size, obs_mode
+# Policies that exist in every task (`scripted` is the expert of each trajectory's own task).
+MIXED_TASK_POLICIES = frozenset({"random", "scripted", "scripted_reach"})
+
+
+def check_task_mix(tasks: tuple[str, ...] | None) -> tuple[str, ...] | None:
+    """None (one task), or at least two distinct tasks."""
+    if tasks is not None and (len(tasks) < 2 or len(set(tasks)) != len(tasks)):
+        raise ValueError(f"tasks must name at least two distinct tasks (or be left out for one task), got {list(tasks)}")
+    return tasks
+
+
+def drop_one_task(dump: dict[str, Any]) -> dict[str, Any]:
+    """A one-task config dumps without the `tasks` key, as before the field existed, so the datasets, jobs
+    and sweeps hashed then keep their hashes."""
+    if dump.get("tasks", ()) is None:
+        del dump["tasks"]
+    return dump
 
 
 class CollectSpec(StrictModel):
@@ -38,6 +61,40 @@ class CollectSpec(StrictModel):
     compression_level: int = Field(
         DEFAULT_COMPRESSION_LEVEL, ge=0, le=9, description="zlib level of shard files; 0 stores uncompressed"
     )
+    tasks: tuple[TaskName, ...] | None = Field(
+        None, description="a collection mixing tasks: trajectory i is collected on tasks[i % len(tasks)]; "
+        "env.task must be tasks[0]. Left out: env.task alone"
+    )
+
+    _check_tasks = field_validator("tasks")(classmethod(lambda cls, tasks: check_task_mix(tasks)))
+
+    @model_validator(mode="after")
+    def _mix_is_canonical(self) -> CollectSpec:
+        if self.tasks is None:
+            return self
+        if self.env.task != self.tasks[0]:
+            raise ValueError(f"env.task ({self.env.task!r}) must be tasks[0] ({self.tasks[0]!r}) in a mixed collection")
+        bad = sorted(set(self.policy_mix.fractions) - MIXED_TASK_POLICIES)
+        if bad:
+            raise ValueError(f"policy_mix.fractions: {bad} exist in one task only; a mixed collection "
+                             f"takes {sorted(MIXED_TASK_POLICIES)}")
+        return self
+
+    _dump_without_one_task = model_serializer(mode="wrap")(lambda self, handler: drop_one_task(handler(self)))
+
+    @property
+    def task_names(self) -> tuple[str, ...]:
+        """Every task of the collection (one for a one-task collection)."""
+        return self.tasks or (self.env.task,)
+
+    def task_of(self, index: int) -> str:
+        """The task trajectory `index` is collected on."""
+        names = self.task_names
+        return names[index % len(names)]
+
+    def env_for(self, task: str) -> EnvConfig:
+        """The env config of one of the collection's tasks (validated for that task)."""
+        return EnvConfig.model_validate({**self.env.model_dump(), "task": task})
 
     @property
     def episode_steps(self) -> int:
@@ -70,13 +127,25 @@ class DataConfig(StrictModel):
     obs_mode: Literal["pixels", "state"] = _ENV_DEFAULTS["obs_mode"].default
     data_seed: int = Field(0, ge=0, le=MAX_DATA_SEED)
     shard_size: int = Field(DEFAULT_SHARD_SIZE, ge=1, le=MAX_TRAJECTORIES)
+    tasks: tuple[TaskName, ...] | None = Field(
+        None, description="train on a collection that mixes these tasks (one world model for all of them, "
+        "paper §VII-D); left out: the experiment's task alone"
+    )
+
+    _check_tasks = field_validator("tasks")(classmethod(lambda cls, tasks: check_task_mix(tasks)))
+    _dump_without_one_task = model_serializer(mode="wrap")(lambda self, handler: drop_one_task(handler(self)))
 
     def collect_spec(self, task: str, **env_overrides: Any) -> CollectSpec:
-        """The collection for `task` ("reach" or "push"). `env_overrides` set other EnvConfig fields
-        (e.g. `max_step_m=0.01`); the fields this config owns must be set here, not overridden."""
+        """The collection for `task` ("reach" or "push"): that task alone, or the mix `tasks` (which must
+        hold it; the collection is then the same whichever of its tasks is asked for). `env_overrides` set
+        other EnvConfig fields (e.g. `max_step_m=0.01`); the fields this config owns must be set here."""
         owned = {"episode_steps", "image_size", "obs_mode"} & env_overrides.keys()
         if owned:
             raise ValueError(f"{sorted(owned)} are DataConfig fields; set them on DataConfig, not as env overrides")
+        if self.tasks is not None:
+            if task not in self.tasks:
+                raise ValueError(f"data.tasks {list(self.tasks)} must include the task {task!r}")
+            task = self.tasks[0]
         env = EnvConfig(
             task=task,
             episode_steps=self.episode_steps,
@@ -90,4 +159,5 @@ class DataConfig(StrictModel):
             policy_mix=self.policy_mix,
             data_seed=self.data_seed,
             shard_size=self.shard_size,
+            tasks=self.tasks,
         )

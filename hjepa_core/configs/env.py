@@ -20,10 +20,13 @@ TABLE_HEIGHT_M = 0.0  # the table top is the world's z = 0 plane
 SEPARATION_FRACTION = 0.5  # min_separation_m must stay below this share of the sampling region
 
 
+TaskName = Literal["reach", "push"]
+
+
 class EnvConfig(StrictModel):
     """One tabletop task. Paper defaults: 64x64 RGB, 7-d proprio, 4-d actions, 100 steps."""
 
-    task: Literal["reach", "push"]
+    task: TaskName
     obs_mode: Literal["pixels", "state"] = "pixels"
     image_size: int = Field(64, ge=MIN_IMAGE_SIZE, le=MAX_IMAGE_SIZE, description="square RGB side, pixels")
     episode_steps: int = Field(100, ge=1, le=10_000, description="control steps before truncation")

@@ -11,22 +11,20 @@ train key.
 from __future__ import annotations
 
 import copy
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 from pydantic import BaseModel, Field, PrivateAttr, model_validator
 
 from hjepa_core.configs.base import StrictModel
 from hjepa_core.configs.data import CollectSpec, DataConfig
 from hjepa_core.configs.documents import SpecError
-from hjepa_core.configs.env import EnvConfig
+from hjepa_core.configs.env import EnvConfig, TaskName
 from hjepa_core.configs.evaluation import EvalConfig, EvalSpec
 from hjepa_core.configs.model import AblationConfig, ModelConfig
 from hjepa_core.configs.planner import LEARNED_KINDS, PlannerConfig
 from hjepa_core.configs.seeds import MAX_RUN_SEED
 from hjepa_core.configs.stages import StageResources, StageSpec
 from hjepa_core.configs.train import TrainConfig, TrainSpec
-
-TaskName = Literal["reach", "push"]
 
 # Fields that exist in several configs but have one source: (target path) -> (source path).
 # Giving a target explicitly with a different value is an error naming the source to set.

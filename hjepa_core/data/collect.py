@@ -104,16 +104,17 @@ def collect_shard(
     claim_directory(spec, out)
     if (done := finished_shard(spec, index, out)) is not None:
         return done
-    env = make_env(spec.env)
+    envs = {task: make_env(spec.env_for(task)) for task in dict.fromkeys(spec.task_of(i) for i in trajectories)}
     try:
-        layout = array_layout(env, spec.episode_steps)
+        layout = array_layout(next(iter(envs.values())), spec.episode_steps)  # one layout: the tasks share a scene
         arrays = {key: np.empty((len(trajectories), *a.shape), np.dtype(a.dtype)) for key, a in layout.items()}
         for row, i in enumerate(trajectories):
-            collect_trajectory(env, spec, i, {key: array[row] for key, array in arrays.items()})
+            collect_trajectory(envs[spec.task_of(i)], spec, i, {key: array[row] for key, array in arrays.items()})
             if on_trajectory is not None:
                 on_trajectory()
     finally:
-        env.close()
+        for env in envs.values():
+            env.close()
     # The shard file first, its info file second: a crash in between leaves a shard without info,
     # which counts as partial and is redone.
     sha256, size = write_shard(out / shard_file_name(index), arrays, spec.compression_level)
@@ -219,7 +220,7 @@ def collect(
         total=sum(len(spec.shard_range(i)) for i in todo),
         disable=not progress,
         unit="traj",
-        desc=f"collect {spec.env.task} {spec.content_hash()}",
+        desc=f"collect {'+'.join(spec.task_names)} {spec.content_hash()}",
     ) as bar:
         for i in todo:
             collect_shard(spec, i, out, on_trajectory=bar.update)

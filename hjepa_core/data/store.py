@@ -109,7 +109,7 @@ def default_data_root() -> Path:
 
 def dataset_dir(root: Path, spec: CollectSpec) -> Path:
     """Where the dataset of `spec` lives under a root: `ROOT/TASK-HASH`, one directory per spec hash."""
-    return Path(root) / f"{spec.env.task}-{spec.content_hash()}"
+    return Path(root) / f"{'+'.join(spec.task_names)}-{spec.content_hash()}"
 
 
 SHARD_PREFIX = "shard-"
@@ -243,7 +243,7 @@ def summary(manifest: Manifest, directory: Path | None = None) -> str:
     size = f"{manifest.total_bytes / 2**20:.2f} MiB ({manifest.bytes_per_trajectory / 1024:.1f} KiB per trajectory)"
     lines = [
         f"dataset {manifest.dataset_hash}" + (f"  ({directory})" if directory is not None else ""),
-        f"  task {spec.env.task}, {manifest.trajectories} trajectories x {manifest.episode_steps} steps, "
+        f"  task {'+'.join(spec.task_names)}, {manifest.trajectories} trajectories x {manifest.episode_steps} steps, "
         f"data seed {spec.data_seed}",
         f"  per trajectory: {arrays}",
         f"  policies: {policies}",

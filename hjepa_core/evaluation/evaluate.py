@@ -163,7 +163,8 @@ def _evaluate_model(spec: EvalSpec, model: Any | None, logger: MetricLogger | No
     result.update(planner=spec.planner.kind, task=spec.env.task, seed=spec.seed, episode_seeds=[log.seed for log in logs])
     if model is not None:
         metadata = getattr(model, "metadata", None) or {}
-        result["checkpoint_task"] = getattr(model, "task", None)  # may differ from the task: the paper reuses models
+        # may differ from the task (the paper reuses models), or name several: "reach+push" for a mixed collection
+        result["checkpoint_task"] = "+".join(getattr(model, "tasks", ())) or getattr(model, "task", None)
         result["checkpoint_step"] = metadata.get("step")
         result["checkpoint_collapsed"] = metadata.get("collapsed")
     return result

@@ -91,6 +91,7 @@ def model_from_payload(payload: dict[str, Any]) -> HJEPA:
     model.load_state_dict(payload["model"])
     model.metadata = dict(payload["dataset"], step=payload["step"], collapsed=payload["collapsed"])
     model.task = model.metadata.get("task")
+    model.tasks = tuple(model.metadata.get("tasks") or ([model.task] if model.task else []))
     return model
 
 

@@ -61,9 +61,11 @@ def seed_everything(seed: int) -> None:
 def dataset_metadata(dataset: TrajectoryDataset) -> dict[str, Any]:
     """What a checkpoint records about its training data (planners check their env against it)."""
     manifest = dataset.manifest
-    env = manifest.spec.env if manifest is not None else None
+    spec = manifest.spec if manifest is not None else None
+    tasks = list(spec.task_names) if spec is not None else []
     return {
-        "task": env.task if env is not None else None,
+        "task": tasks[0] if len(tasks) == 1 else None,  # a model of a mixed collection has no one task
+        "tasks": tasks,
         "obs_mode": PIXELS if PIXELS in dataset.obs_keys else STATE,
         "image_size": dataset.image_size,
         "action_dim": dataset.action_dim,

@@ -188,3 +188,64 @@ def test_cli_collect_prints_the_summary_and_names_bad_fields(tmp_path, capsys):
     assert main([*args[:3], "--trajectories", "0", "--out", str(out)]) == 2
     assert "trajectories" in capsys.readouterr().err
 
+
+
+# ---------------------------------------------------------------- one collection over both tasks (§VII-D)
+
+MIXED = DataConfig(trajectories=4, episode_steps=6, obs_mode="state", tasks=("reach", "push"), shard_size=3)
+
+
+def test_a_mixed_collection_alternates_tasks_in_one_layout(tmp_path):
+    spec = MIXED.collect_spec("push")
+    assert [spec.task_of(i) for i in range(4)] == ["reach", "push", "reach", "push"]
+    collect(spec, tmp_path / "mixed")
+    dataset = open_dataset(tmp_path / "mixed")
+    block_start = dataset.observations["state"][:, 0, 7:9]
+    # Reach has no block (its entries are the origin); Push's block starts on the table, away from it
+    assert np.all(block_start[0::2] == 0.0) and np.all(np.linalg.norm(block_start[1::2], axis=1) > 0.0)
+    # each trajectory equals the one-task collection's trajectory of the same index and task
+    for task, rows in (("reach", slice(0, None, 2)), ("push", slice(1, None, 2))):
+        collect(DataConfig(**{**MIXED.model_dump(), "tasks": None}).collect_spec(task), tmp_path / task)
+        alone = open_dataset(tmp_path / task)
+        np.testing.assert_array_equal(dataset.observations["state"][rows], alone.observations["state"][rows])
+
+
+def test_a_mixed_collection_is_the_same_for_each_of_its_tasks_and_one_task_hashes_keep():
+    assert MIXED.collect_spec("reach") == MIXED.collect_spec("push")
+    assert MIXED.collect_spec("reach").env.task == "reach"  # tasks[0]: the canonical form
+    one = DataConfig(trajectories=4).collect_spec("push")
+    assert "tasks" not in one.model_dump() and "tasks" not in DataConfig().model_dump()
+    assert one.content_hash() != MIXED.collect_spec("push").content_hash()
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(tasks=("reach",)), "at least two distinct tasks"),
+        (dict(tasks=("push", "push")), "at least two distinct tasks"),
+        (dict(tasks=("reach", "lift")), "tasks"),
+        (dict(policy_mix=PolicyMix(fractions={"scripted_push": 1.0})), "policy_mix.fractions"),
+    ],
+)
+def test_bad_task_mixes_are_refused_naming_the_field(change, message):
+    with pytest.raises(ValueError, match=message):
+        DataConfig(**{**MIXED.model_dump(), **change}).collect_spec("reach")
+
+
+def test_a_mix_must_hold_the_experiment_task_and_env_task_leads():
+    with pytest.raises(ValueError, match="must include the task"):
+        DataConfig(tasks=("reach", "push")).collect_spec("lift")
+    spec = MIXED.collect_spec("reach").model_dump()
+    spec["env"]["task"] = "push"
+    with pytest.raises(ValidationError, match="tasks\\[0\\]"):
+        CollectSpec.model_validate(spec)
+
+
+def test_cli_collects_both_tasks_into_one_dataset(tmp_path, capsys):
+    from service.cli import main
+
+    out = tmp_path / "both"
+    assert main(["collect", "--task", "reach", "push", "--trajectories", "2", "--episode-steps", "4",
+                 "--obs-mode", "state", "--out", str(out), "--quiet"]) == 0
+    assert "task reach+push, 2 trajectories" in capsys.readouterr().out
+    assert open_dataset(out).manifest.spec.tasks == ("reach", "push")

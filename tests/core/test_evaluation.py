@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from hjepa_core.configs.env import EnvConfig
-from hjepa_core.configs.evaluation import EvalConfig, EvalSpec
+from hjepa_core.configs.evaluation import EvalConfig, EvalSpec, ProbeConfig
 from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.configs.seeds import EVALUATION_SEED_BASE, evaluation_seed, trajectory_seed
 from hjepa_core.envs import make_env
@@ -347,3 +347,28 @@ def test_real_models_that_cannot_plan_here_fail_naming_the_field():
     wrong_size = HJEPA(ModelConfig(preset="nano", image_size=64))
     with pytest.raises(ValueError, match="image_size"):
         evaluate_model(EvalSpec(env=PIXELS, planner=PlannerConfig(kind="flat")), wrong_size)
+
+
+def test_one_checkpoint_of_a_mixed_collection_evaluates_on_either_task(tmp_path, capsys):
+    """Paper §VII-D: one world model for Reach and Push, only the goal changes."""
+    from hjepa_core.configs.data import DataConfig
+    from hjepa_core.configs.model import ModelConfig
+    from hjepa_core.configs.train import TrainConfig, TrainSpec
+    from hjepa_core.data import collect
+    from hjepa_core.training import train
+    from service.cli import main
+
+    data = DataConfig(trajectories=4, episode_steps=12, obs_mode="state", tasks=("reach", "push"))
+    collect(data.collect_spec("reach"), tmp_path / "data")
+    spec = TrainSpec(model=ModelConfig(preset="nano", obs_mode="state"),
+                     train=TrainConfig(steps=2, batch_size=8, checkpoint_every=2, device="cpu"))
+    checkpoint = train(spec, tmp_path / "data", tmp_path / "run")
+    for task in ("reach", "push"):
+        env = EnvConfig(task=task, obs_mode="state", episode_steps=6)
+        result = evaluate(EvalSpec(env=env, planner=PlannerConfig(kind="flat", device="cpu"),
+                                   evaluation=EvalConfig(episodes=1, media_episodes=0, diversity_goals=0,
+                                                         prediction_windows=0, probe=ProbeConfig(states=0))),
+                          checkpoint)
+        assert result["task"] == task and result["checkpoint_task"] == "reach+push"
+    assert main(["evaluate", "--checkpoint", str(checkpoint), "--episodes", "1"]) == 2
+    assert "trained on reach and push" in capsys.readouterr().err

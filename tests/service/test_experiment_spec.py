@@ -54,6 +54,18 @@ def test_stage_keys_share_identical_work():
     assert stages[1].resources.num_cpus == 2
 
 
+def test_one_world_model_for_both_tasks_shares_its_collection_and_training():
+    """Paper §VII-D: a Reach and a Push experiment over one mixed collection train one model."""
+    mixed = {"tasks": ["reach", "push"], "obs_mode": "state"}
+    reach, push = keys(ExperimentSpec(task="reach", data=mixed)), keys(ExperimentSpec(task="push", data=mixed))
+    assert reach["collect"] == push["collect"] and reach["train"] == push["train"]
+    assert reach["evaluate"] != push["evaluate"]
+    assert keys(ExperimentSpec(task="push", data={"obs_mode": "state"}))["collect"] != push["collect"]
+    with pytest.raises(ValidationError) as info:
+        ExperimentSpec(task="push", data={"tasks": ["push"]})
+    assert info.value.errors()[0]["loc"] == ("data", "tasks")
+
+
 def test_a_baseline_planner_needs_no_data_or_training():
     stages = ExperimentSpec(task="reach", planner={"kind": "mpc"}).stage_specs(0)
     assert [(s.stage, s.depends_on) for s in stages] == [("evaluate", [])]
