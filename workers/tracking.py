@@ -10,8 +10,10 @@ duplicating it. The owner is also the run's MLflow user (`mlflow.user`: the UI's
 
 What the MLflow 3 UI reads from a sweep's experiment (`SweepExperiment`, set when the experiment is
 created and brought up to date when a process first finds it):
-- `mlflow.experimentKind = custom_model_development`: a model-training experiment, which the UI
-  opens on its runs table (without it, MLflow 3.18 opens the GenAI traces view);
+- `mlflow.experimentKind = custom_model_development`: a model-training experiment, whose page is
+  its runs table. MLflow 3.18's own UI picks the page by its "GenAI | Model training" switch instead
+  (the `workflowType` of the address, else the browser's last choice, GenAI at first), so the
+  addresses handed out (`grid_view_url`) name `workflowType=machine_learning` too;
 - `mlflow.note.content`: the description, the sweep's name, grid, study and YAML;
 - `mlflow.sharedViewState.hjepa-grid`: a saved view ("Views" menu, or `grid_view_url`) with the
   grid's params, the seed and `eval/success_rate` as columns, sorted by success. MLflow keeps the
@@ -70,6 +72,7 @@ EXPERIMENT_KIND_TAG = "mlflow.experimentKind"  # MLflow 3's own (its UI reads it
 MODEL_TRAINING_KIND = "custom_model_development"  # the UI's "Machine learning": opens on the runs table
 SAVED_VIEW_TAG_PREFIX = "mlflow.sharedViewState."  # MLflow 3's saved views of the runs table, one tag each
 GRID_VIEW_ID = "hjepa-grid"
+UI_WORKFLOW = "machine_learning"  # MLflow 3.18's UI switch (GenAI | Model training), as its URLs name it
 GRID_VIEW_NAME = "hjepa: grid and success"
 STUDY_TAG = "hjepa.study"
 SWEEP_NAME_TAG = "hjepa.sweep_name"
@@ -236,8 +239,10 @@ def grid_view(grid: list[str], metric: str | None = None) -> dict[str, Any]:
 
 
 def grid_view_url(ui_url: str, experiment_id: str) -> str:
-    """The MLflow UI's address of an experiment's grid view (`mlflow ui` at `ui_url`)."""
-    return f"{ui_url.rstrip('/')}/#/experiments/{experiment_id}?viewStateShareKey={GRID_VIEW_ID}"
+    """The MLflow UI's address of an experiment's grid view (`mlflow ui` at `ui_url`): the runs table
+    (an address without `/runs` drops the view on its way there) in "Model training" mode."""
+    return (f"{ui_url.rstrip('/')}/#/experiments/{experiment_id}/runs?viewStateShareKey={GRID_VIEW_ID}"
+            f"&workflowType={UI_WORKFLOW}")
 
 
 def experiment_for_sweep(client: MlflowClient, sweep_id: str | int, artifact_location: str | None = None,

@@ -9,13 +9,15 @@ database, a local MLflow store and the artifact folder; Ray runs locally. The de
    never printed), and submits the shipped sweeps (`examples/demo_sweep.yaml`,
    `demo_sweep_flat.yaml`, `demo_sweep_levels3.yaml`: Reach over model sizes, data fractions and one,
    two and three levels) over HTTP, each under an Idempotency-Key, so running the demo again on the
-   same data dir shows the same sweeps instead of repeating them;
+   same data dir shows the same sweeps instead of repeating them; each names the study `--study`
+   (default `hjepa-demo`) unless its file names one, so MLflow groups them (tag `hjepa.study`);
 3. shows progress per stage (distinct jobs succeeded of all the demo needs) until every run is done;
 4. prints a results table (success per cell, mean ± σ over seeds), asks the service for the fit of
    the scaling law (Eq. 15, `POST /fits`) over the demo's runs of the first sweep's task with factors
    P (trainable parameters of the model the run trained), D (trajectories it trained on) and L
-   (levels), and ends with the next steps as commands to copy: the MLflow UI on the runs, the CLI on
-   the same data dir, one's own sweep. The table and the fit read
+   (levels), and ends with the next steps as commands to copy: the MLflow UI on the runs (with the
+   address of each sweep's runs table showing its grid columns), the CLI on the same data dir, one's
+   own sweep. The table and the fit read
    P, D and L the same way (`service.fits.factor_value`: as the train stage reported them).
 
 The demo is a list of steps (`STEPS`) run in order over one shared `DemoContext`.
@@ -46,6 +48,7 @@ DEMO_SWEEPS = ("demo_sweep.yaml", "demo_sweep_flat.yaml", "demo_sweep_levels3.ya
 DEMO_MEMBER = "demo"
 TOKEN_FILE = "demo-token"  # in the data dir, readable by its owner only
 MLFLOW_UI_PORT = 5000  # mlflow ui's own default
+DEMO_STUDY = "hjepa-demo"  # the study of the demo's sweeps, unless a sweep file names its own
 FIT_FACTORS = ("P", "D", "L")
 DEFAULT_TIMEOUT_S = 3600.0
 POLL_S = 1.0
@@ -85,6 +88,7 @@ class DemoContext:
     sweeps: list[DemoSweep]
     timeout: float = DEFAULT_TIMEOUT_S
     progress: bool = True
+    study: str | None = DEMO_STUDY
     started: float = field(default_factory=time.monotonic)
     db: Any = None
     client: Any = None
@@ -145,15 +149,28 @@ def start_service(ctx: DemoContext) -> None:
 
 
 def submit_sweeps(ctx: DemoContext) -> None:
-    """POST every sweep file to the API, each under an Idempotency-Key derived from its content."""
+    """POST every sweep file to the API, each under an Idempotency-Key derived from what is sent: the
+    file as it is, or, for a file that names no study, its document with the demo's study added (the
+    tag `hjepa.study` then groups the demo's sweeps in MLflow)."""
     for sweep in ctx.sweeps:
-        text = sweep.path.read_text()
+        text, fmt = study_document(sweep.path.read_text(), ctx.study)
         key = f"demo:{sweep.path.name}:{hashlib.sha256(text.encode()).hexdigest()[:16]}"
-        created = ctx.client.submit_sweep(text, "yaml", idempotency_key=key)
+        created = ctx.client.submit_sweep(text, fmt, idempotency_key=key)
         sweep.sweep_id = created["sweep_id"]
         note = " (submitted by an earlier demo: shown again)" if created["replayed"] else (
             f", {created['jobs_created']} new jobs, {created['jobs_reused']} shared with earlier work")
         print(f"sweep {sweep.sweep_id} {sweep.spec.name}: {created['runs']} runs{note}")
+
+
+def study_document(text: str, study: str | None) -> tuple[str, str]:
+    """(body, format) to submit: the sweep file unchanged when it names a study (or there is none to
+    add), else its document with `study` set, as JSON."""
+    from hjepa_core.configs.documents import parse_document
+
+    document = parse_document(text, "yaml")
+    if not study or not isinstance(document, dict) or document.get("study"):
+        return text, "yaml"
+    return json.dumps({**document, "study": study}), "json"
 
 
 def watch_progress(ctx: DemoContext) -> None:
@@ -268,10 +285,20 @@ def show_next_steps(ctx: DemoContext) -> None:
     data_dir = ctx.settings.data_dir.resolve()
     experiments = ", ".join(experiment_name(i) for i in ctx.sweep_ids)
     first = ctx.sweep_ids[0] if ctx.sweep_ids else 1
+    ui = f"http://127.0.0.1:{MLFLOW_UI_PORT}"
     print(f"\nnext steps (the demo's data dir: {data_dir})")
     print(f"  browse every run (params, curves, metrics, rollout GIFs; experiments {experiments}) in MLflow:")
     print(f"    mlflow ui --backend-store-uri {absolute_uri(ctx.settings.mlflow_tracking_uri)} --port {MLFLOW_UI_PORT}")
-    print(f"    then open http://127.0.0.1:{MLFLOW_UI_PORT}")
+    views = grid_views(ctx, ui)
+    if views:
+        print("    then open a sweep's runs table with its grid columns, sorted by success (or pick the view "
+              "\"hjepa: grid and success\" under Views):")
+        for sweep_id, url in views:
+            print(f"      sweep {sweep_id}: {url}")
+    else:
+        print(f"    then open {ui}")
+    if ctx.study:
+        print(f"    the demo's sweeps and fit carry the tag hjepa.study = {ctx.study}")
     print("  keep querying the results: serve the same data dir, and in another shell use the demo's token:")
     print(f"    HJEPA_DATA_DIR={data_dir} hjepa serve")
     print(f"    export HJEPA_TOKEN=$(cat {data_dir / TOKEN_FILE})")
@@ -279,6 +306,20 @@ def show_next_steps(ctx: DemoContext) -> None:
     print("  run your own sweep the same way (examples/demo_sweep.yaml is a template):")
     print("    hjepa demo --sweep MY_SWEEP.yaml")
     print(f"demo finished in {time.monotonic() - ctx.started:.0f} s")
+
+
+def grid_views(ctx: DemoContext, ui: str) -> list[tuple[int, str]]:
+    """(sweep id, the MLflow UI address of its experiment's grid view) for the sweeps whose experiment
+    exists; [] when MLflow cannot be read (the demo's last lines do not depend on it)."""
+    from workers.tracking import client_for, experiment_name, grid_view_url
+    from workers.uris import absolute_uri
+
+    try:
+        client = client_for(absolute_uri(ctx.settings.mlflow_tracking_uri))
+        found = [(i, client.get_experiment_by_name(experiment_name(i))) for i in ctx.sweep_ids]
+    except Exception:  # noqa: BLE001 - a hint, not a result
+        return []
+    return [(i, grid_view_url(ui, experiment.experiment_id)) for i, experiment in found if experiment is not None]
 
 
 STEPS: list[Callable[[DemoContext], None]] = [describe_sizing, start_service, submit_sweeps, watch_progress,
@@ -437,6 +478,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a sweep file to run instead of the shipped ones (repeatable)")
     parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="give up after this many seconds")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--study", default=DEMO_STUDY,
+                        help=f"the study name that groups the demo's sweeps in MLflow (tag hjepa.study; default "
+                             f"{DEMO_STUDY}); a sweep file that names its own study keeps it")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -449,7 +493,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"hjepa demo: sweep files not found: {', '.join(missing)}", file=sys.stderr)
         return 2
     ctx = DemoContext(settings=settings, sweeps=[DemoSweep(f, SweepSpec.from_file(f)) for f in files],
-                      timeout=args.timeout, progress=not args.quiet)
+                      timeout=args.timeout, progress=not args.quiet, study=args.study or None)
     try:
         for step in STEPS:
             step(ctx)

@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import re
 
+from mlflow import MlflowClient
+
 from hjepa_core.configs.model import ModelConfig
 from hjepa_core.models import parameter_count
 from service.cli import main
 from tests.e2e.specs import sweep_yaml
+from workers.tracking import experiment_name
 
 # State-mode Reach learns in seconds (README: results log), so these runs' success varies with the model
 # size, the data and the levels, as the shipped demo's does, and Eq. 15 has something to fit.
@@ -64,6 +67,19 @@ def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_p
     for command in (f"HJEPA_DATA_DIR={(tmp_path / 'data').resolve()} hjepa serve", f"export HJEPA_TOKEN=$(cat {token_file})",
                     "hjepa runs --sweep 1 --columns", "hjepa demo --sweep MY_SWEEP.yaml"):
         assert command in next_steps, command
+
+    # MLflow: both sweeps' experiments carry the demo's study, list the fit across them, and the last
+    # lines give each one's runs table with the grid's columns
+    mlflow = MlflowClient(f"sqlite:///{mlflow_db}")
+    for sweep_id in (1, 2):
+        experiment = mlflow.get_experiment_by_name(experiment_name(sweep_id))
+        assert experiment.tags["hjepa.study"] == "hjepa-demo"
+        runs = mlflow.search_runs([experiment.experiment_id])
+        assert all(run.data.tags["hjepa.study"] == "hjepa-demo" for run in runs)
+        [fitted] = [run for run in runs if run.data.tags.get("hjepa.kind") == "fit"]
+        assert "fit/alpha_P" in fitted.data.metrics and fitted.data.tags["mlflow.user"] == "demo"
+        assert (f"sweep {sweep_id}: http://127.0.0.1:5000/#/experiments/{experiment.experiment_id}/runs?"
+                "viewStateShareKey=hjepa-grid&workflowType=machine_learning") in next_steps
 
     assert main(args) == 0  # again: the same sweeps, shown, not run again
     again = capsys.readouterr().out

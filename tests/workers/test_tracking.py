@@ -298,7 +298,8 @@ def test_a_sweep_experiment_is_a_model_training_experiment_with_its_yaml_view_an
                                         "metrics.`eval/success_rate`"]
     assert state["orderByKey"] == "metrics.`eval/success_rate`" and state["orderByAsc"] is False
     assert grid_view_url("http://127.0.0.1:5000/", found.experiment_id) == (
-        f"http://127.0.0.1:5000/#/experiments/{found.experiment_id}?viewStateShareKey={GRID_VIEW_ID}")
+        f"http://127.0.0.1:5000/#/experiments/{found.experiment_id}/runs?viewStateShareKey={GRID_VIEW_ID}"
+        "&workflowType=machine_learning")
     assert run.info.run_name == "micro L2 D0.5 s3"
     assert run.data.tags["mlflow.user"] == "alice" and run.data.tags[STUDY_TAG] == "scaling-2026"
 
