@@ -4,6 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
+bash scripts/install-browser.sh  # Chromium for the MLflow UI test, where it can be had (never fatal)
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 # PostgreSQL is started by the machine; start it if it is down (tests use the real thing).
 if ! pg_isready -h 127.0.0.1 -p 5432 -q 2>/dev/null; then

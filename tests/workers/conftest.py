@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -9,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,45 +36,49 @@ class MlflowServer:
         return sum(endpoint in line for line in self.log_path.read_text().splitlines())
 
 
-@pytest.fixture(scope="session")
-def mlflow_server(tmp_path_factory):
-    """`mlflow server` with a SQLite backend and the artifact proxy, as the team deployment runs it."""
-    root = tmp_path_factory.mktemp("mlflow-server")
-    port = free_port()
-    log_path = root / "server.log"
+@contextlib.contextmanager
+def running_mlflow(argv: list[str], port: int, log_path: Path) -> Iterator[str]:
+    """Run an `mlflow` command (`server` or `ui`, listening on 127.0.0.1:`port`) until the block ends;
+    yields its address once /health answers. The process group it starts is ended after."""
     env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
     with open(log_path, "w") as log:
-        proc = subprocess.Popen(
-            [
-                str(Path(sys.executable).with_name("mlflow")), "server",
-                "--backend-store-uri", f"sqlite:///{root / 'mlflow.db'}",
-                "--serve-artifacts", "--artifacts-destination", str(root / "artifacts"),
-                "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
-            ],
-            stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-        )
+        proc = subprocess.Popen([str(Path(sys.executable).with_name("mlflow")), *argv], stdout=log,
+                                stderr=subprocess.STDOUT, env=env, start_new_session=True)
     uri = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + MLFLOW_START_TIMEOUT_S
         while True:
             if proc.poll() is not None:
-                pytest.fail(f"mlflow server exited: {log_path.read_text()[-2000:]}")
+                pytest.fail(f"mlflow {argv[0]} exited: {log_path.read_text()[-2000:]}")
             try:
                 if httpx.get(f"{uri}/health", timeout=2).status_code == 200:
                     break
             except httpx.HTTPError:
                 pass
             if time.monotonic() > deadline:
-                pytest.fail(f"mlflow server did not start in {MLFLOW_START_TIMEOUT_S} s")
+                pytest.fail(f"mlflow {argv[0]} did not start in {MLFLOW_START_TIMEOUT_S} s")
             time.sleep(0.25)
-        yield MlflowServer(uri=uri, log_path=log_path)
+        yield uri
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)  # the group this fixture started, nothing else
+        os.killpg(proc.pid, signal.SIGTERM)  # the group this helper started, nothing else
         try:
             proc.wait(timeout=15)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+@pytest.fixture(scope="session")
+def mlflow_server(tmp_path_factory):
+    """`mlflow server` with a SQLite backend and the artifact proxy, as the team deployment runs it."""
+    root = tmp_path_factory.mktemp("mlflow-server")
+    port = free_port()
+    log_path = root / "server.log"
+    argv = ["server", "--backend-store-uri", f"sqlite:///{root / 'mlflow.db'}",
+            "--serve-artifacts", "--artifacts-destination", str(root / "artifacts"),
+            "--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
+    with running_mlflow(argv, port, log_path) as uri:
+        yield MlflowServer(uri=uri, log_path=log_path)
 
 
 class TcpRelay:
