@@ -139,6 +139,7 @@ class ByHandTracking:
         from hjepa_core.configs.sweep import SweepSpec
         from service.jobs.run_tracking import run_name
         from service.sweeps import plan_sweep
+        from workers.tracking import SweepExperiment
 
         self.tracking_uri = tracking_uri
         self._runs: dict[str, dict[str, Any]] = {}  # run key -> start_tracked_run's arguments
@@ -152,7 +153,10 @@ class ByHandTracking:
                 self._runs[key] = {
                     "sweep_id": f"{label}-{sweep.name}", "run_key": key, "spec": {**run.spec, "seed": run.seed},
                     "tags": {"owner": "plain-ray", "spec_hash": run.spec_hash, "seed": run.seed},
-                    "run_name": run_name(run.spec, run.params, run.seed)}
+                    "run_name": run_name(run.spec, run.params, run.seed),
+                    # the experiment's description, kind and grid view, as the service sets them
+                    "experiment": SweepExperiment.of_sweep(f"{label}-{sweep.name}", spec, owner="plain-ray",
+                                                           runs=sweep.size)}
                 self._stages_left[key] = {stage.key for stage in run.stages}
                 for stage in run.stages:
                     self._serves.setdefault(stage.key, []).append(key)
