@@ -31,6 +31,9 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(1_000_000, ge=1_024, description="largest request body accepted")
     owner_sweeps_per_hour: int = Field(600, ge=1, description="most sweeps one member may submit in any hour")
     owner_runs_per_hour: int = Field(20_000, ge=1, description="most runs one member's sweeps may create in any hour")
+    owner_reads_per_minute: int = Field(1_200, ge=1, description="most authenticated GETs one member may make per "
+                                                                 "minute, bursts of a minute's worth included (each "
+                                                                 "API process counts its own)")
 
     # Queue
     lease_seconds: float = Field(60.0, gt=0, description="a claimed job is lost unless heartbeated within this")

@@ -63,10 +63,14 @@ BEARER = HTTPBearer(auto_error=False, description="a member's API token (`hjepa 
 def get_current_user(request: Request, db: Annotated[Database, Depends(get_db)],
                      _: Annotated[HTTPAuthorizationCredentials | None, Security(BEARER)] = None) -> User:
     """The member behind the bearer token (401 without a valid one). Its own short read
-    transaction, so a route can do slow work before it opens a write transaction.
+    transaction, so a route can do slow work before it opens a write transaction. A read counts
+    against the member's `owner_reads_per_minute` (`service.api.read_limit`).
     (`BEARER` only documents the scheme in OpenAPI; the header is checked here.)"""
     with db.read() as session:
-        return auth.authenticate(session, request.headers.get("authorization"))
+        user = auth.authenticate(session, request.headers.get("authorization"))
+    if request.method in SAFE_METHODS:
+        request.app.state.read_limiter.take(user.id, user.name)  # 429 + Retry-After past the member's rate
+    return user
 
 
 def get_admin(user: Annotated[User, Depends(get_current_user)]) -> User:

@@ -176,15 +176,18 @@ AUTHENTICATED_ERRORS = {
     "503": "the database is unavailable; retry after Retry-After seconds",
 }
 BODY_ERRORS = {"413": "body too large"}
+READ_ERRORS = {"429": "over the member's read limit (HJEPA_OWNER_READS_PER_MINUTE); retry after Retry-After seconds"}
 
 
 def document_errors(openapi: dict[str, Any]) -> dict[str, Any]:
     """Add the status codes above to each operation of `openapi` that can answer them."""
     for operations in openapi.get("paths", {}).values():
-        for operation in operations.values():
+        for method, operation in operations.items():
             codes = dict(COMMON_ERRORS)
             if operation.get("security"):
                 codes |= AUTHENTICATED_ERRORS
+                if method in ("get", "head"):
+                    codes |= READ_ERRORS
             if "requestBody" in operation:
                 codes |= BODY_ERRORS
             responses = operation.setdefault("responses", {})
