@@ -50,6 +50,10 @@ TOKEN_FILE = "demo-token"  # in the data dir, readable by its owner only
 MLFLOW_UI_PORT = 5000  # mlflow ui's own default
 DEMO_STUDY = "hjepa-demo"  # the study of the demo's sweeps, unless a sweep file names its own
 FIT_FACTORS = ("P", "D", "L")
+# the evaluate stage's names (hjepa_core.evaluation.metrics.summarize_episodes, .probe.energy_landscape)
+EVER_SUCCESS_METRIC = "ever_success_rate"
+FINAL_DISTANCE_METRIC = "final_distance_mean"
+PROBE_RANK_METRIC = "probe_rank_corr"
 DEFAULT_TIMEOUT_S = 3600.0
 POLL_S = 1.0
 SERVER_START_TIMEOUT_S = 60.0
@@ -78,6 +82,9 @@ class RunRow:
     P: int
     D: int
     L: int
+    ever_success: float | None = None
+    final_distance_m: float | None = None
+    probe_rank: float | None = None  # the energy-landscape probe's rank correlation (README: the probe)
 
 
 @dataclass
@@ -436,7 +443,8 @@ def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
         rows.append(RunRow(
             sweep=names[run.sweep_id], cell=run.cell, params=run.params, seed=run.seed, status=str(run.status),
             task=spec["task"], success=metrics.get(fits.SUCCESS_METRIC), episodes=metrics.get(fits.EPISODES_METRIC),
-            P=P, D=D, L=L))
+            P=P, D=D, L=L, ever_success=metrics.get(EVER_SUCCESS_METRIC),
+            final_distance_m=metrics.get(FINAL_DISTANCE_METRIC), probe_rank=metrics.get(PROBE_RANK_METRIC)))
     return rows
 
 
@@ -449,13 +457,21 @@ def mean_and_sigma(values: list[float]) -> str:
     return f"{sum(values) / len(values):.2f} ± {sigma:.2f}"
 
 
+def mean_of(group: list[RunRow], field_name: str, scale: float = 1.0, digits: int = 2) -> str:
+    values = [getattr(r, field_name) for r in group if getattr(r, field_name) is not None]
+    return f"{scale * sum(values) / len(values):.{digits}f}" if values else "-"
+
+
 def format_results(rows: list[RunRow]) -> str:
-    """One line per (sweep, cell): its grid values, P, D, L and success mean ± σ over its seeds."""
+    """One line per (sweep, cell): its grid values, P, D, L, success mean ± σ over its seeds, and the
+    means of ever-success, final distance and the energy probe's rank correlation (what says whether
+    a model that fails came close, and whether its energy could rank plans at all)."""
     cells: dict[tuple[str, str], list[RunRow]] = defaultdict(list)
     for row in rows:  # the seeds of a grid cell share its grid values
         cells[(row.sweep, json.dumps(row.params, sort_keys=True))].append(row)
     lines = []
-    header = f"  {'sweep':<20}{'cell':<32}{'P':>11}{'D':>6}{'L':>3}  {'success (mean ± σ over seeds)':<32}"
+    header = (f"  {'sweep':<20}{'cell':<32}{'P':>11}{'D':>6}{'L':>3}  {'success (mean ± σ)':<14}{'seeds':<11}"
+              f"{'ever':>5}{'final cm':>9}{'probe':>6}")
     lines.append(header)
     for (sweep, _), group in cells.items():
         first = group[0]
@@ -465,7 +481,10 @@ def format_results(rows: list[RunRow]) -> str:
         unfinished = sorted({r.status for r in group if r.success is None})
         note = f"  ({', '.join(unfinished)})" if unfinished else ""
         lines.append(f"  {sweep:<20}{label:<32}{first.P:>11,}{first.D:>6}{first.L:>3}  "
-                     f"{mean_and_sigma(done):<14}{seeds}{note}")
+                     f"{mean_and_sigma(done):<14}{seeds:<11}{mean_of(group, 'ever_success'):>5}"
+                     f"{mean_of(group, 'final_distance_m', 100.0, 1):>9}{mean_of(group, 'probe_rank'):>6}{note}")
+    lines.append("  ever: success at any step; final cm: final distance to the goal; probe: the energy probe's rank "
+                 "correlation (README: Can this model plan?)")
     return "\n".join(lines)
 
 
