@@ -20,6 +20,7 @@ from hjepa_core.scaling.analysis import fit_data, fit_scaling_law
 from hjepa_core.scaling.identifiability import param_names
 from hjepa_core.scaling.inputs import FitData, FitInputError, information_weights, prepare_data
 from hjepa_core.scaling.law import (
+    COMPUTE_FACTOR,
     EQ15_FACTORS,
     EQ15_TRANSFORM,
     FACTOR_METRICS,
@@ -31,6 +32,7 @@ from hjepa_core.scaling.plot import plot_fit
 from hjepa_core.scaling.result import Estimate, Prediction, ScalingFit
 
 __all__ = [
+    "COMPUTE_FACTOR",
     "EQ15_FACTORS",
     "EQ15_TRANSFORM",
     "FACTOR_METRICS",

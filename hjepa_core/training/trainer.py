@@ -11,6 +11,16 @@ AdamW step (mixed precision on CUDA), then the EMA update of the targets (Eq. 8)
 steps, from step 0, the losses and diagnostics go to the MetricLogger and the collapse detector. At
 every checkpoint a cheap energy-landscape probe (`hjepa_core.evaluation.probe`, `probe_states` states
 in the dataset's env) is logged by step too: whether the energy can plan, before any closed loop.
+
+Compute (issue 17 §4, `hjepa_core.compute`): every checkpoint records under `compute` the run's wall
+time, CPU-seconds and GPU-seconds so far (from `train()`'s start, dataset loading included, plus what
+the checkpoint it resumed from had recorded) and its FLOPs: `flops_per_step` is counted once, on the
+first step a process runs (or taken from the checkpoint it resumed from), with torch's FLOP counter
+around that step's forward and backward pass of Eq. 12 (the online and EMA-target encoders, every
+level's predictors, the rollouts, the inverse-dynamics head, the variance and covariance terms: their
+matrix products and convolutions); the AdamW update, the EMA update (Eq. 8), sampling the batch, the
+logged diagnostics and the probe are not counted. Every step has the same shapes (a fixed batch and
+horizon), so `flops_total` is `flops_per_step` times the steps done.
 """
 
 from __future__ import annotations
@@ -24,6 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from hjepa_core.compute import FLOPS_PER_STEP, FLOPS_TOTAL, Compute, ComputeMeter, count_flops
 from hjepa_core.configs.evaluation import ProbeConfig
 from hjepa_core.configs.model import ModelConfig
 from hjepa_core.configs.planner import PlannerConfig
@@ -112,7 +123,11 @@ def check_dataset(model: ModelConfig, dataset: TrajectoryDataset) -> ModelConfig
 class Trainer:
     """One training run in memory: model, optimizer, sampler, detector; `step()` advances it by one."""
 
-    def __init__(self, spec: TrainSpec, dataset: TrajectoryDataset, logger: MetricLogger | None = None) -> None:
+    def __init__(self, spec: TrainSpec, dataset: TrajectoryDataset, logger: MetricLogger | None = None,
+                 meter: ComputeMeter | None = None) -> None:
+        self.meter = meter or ComputeMeter()  # this process's share of the run's compute
+        self.compute_before = Compute()  # what the checkpoint it resumed from had recorded
+        self.flops_per_step: int | None = None  # counted on the first step (module doc)
         self.spec = spec
         self.cfg = spec.train
         self.logger = logger or NullLogger()
@@ -157,11 +172,10 @@ class Trainer:
         step = self.step_count
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate(step)
-        autocast = torch.autocast("cuda", dtype=self.amp_dtype) if self.use_amp else contextlib.nullcontext()
-        with autocast:
-            losses = compute_losses(self.model, batch, self.cfg)
-        self.optimizer.zero_grad(set_to_none=True)
-        self.scaler.scale(losses.loss).backward()
+        if self.flops_per_step is None:
+            losses, self.flops_per_step = count_flops(lambda: self.forward_backward(batch))
+        else:
+            losses = self.forward_backward(batch)
         if self.cfg.grad_clip_norm is not None:
             self.scaler.unscale_(self.optimizer)
             torch.nn.utils.clip_grad_norm_(self.model.online_parameters(), self.cfg.grad_clip_norm)
@@ -171,6 +185,15 @@ class Trainer:
         for target, online in self.model.ema_pairs():
             ema_update(target, online, momentum)
         self.step_count += 1
+        return losses
+
+    def forward_backward(self, batch: dict[str, torch.Tensor]) -> BatchLosses:
+        """Eq. 12 on `batch` and its gradients (what `flops_per_step` counts)."""
+        autocast = torch.autocast("cuda", dtype=self.amp_dtype) if self.use_amp else contextlib.nullcontext()
+        with autocast:
+            losses = compute_losses(self.model, batch, self.cfg)
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(losses.loss).backward()
         return losses
 
     def step(self) -> dict[str, float] | None:
@@ -218,6 +241,14 @@ class Trainer:
 
     # -- state
 
+    def compute(self) -> dict[str, float | None]:
+        """The run's compute so far (module doc): wall_s, cpu_s, gpu_s, flops_per_step, flops_total
+        (the FLOPs are None before a step has been counted)."""
+        used = self.compute_before + self.meter.read(gpus=1 if self.device.type == "cuda" else 0)
+        per_step = self.flops_per_step
+        return {**used.to_dict(), FLOPS_PER_STEP: per_step,
+                FLOPS_TOTAL: None if per_step is None else per_step * self.step_count}
+
     def payload(self) -> dict[str, Any]:
         return {
             "spec": self.spec.model_dump(mode="json"),
@@ -232,6 +263,7 @@ class Trainer:
             "sampler": self.sampler.state_dict(),
             "collapse": self.detector.state_dict(),
             "rng": rng_state(),
+            "compute": self.compute(),
         }
 
     def resume(self, payload: dict[str, Any]) -> None:
@@ -248,6 +280,10 @@ class Trainer:
         set_rng_state(payload["rng"])
         self.step_count = int(payload["step"])
         self.last_metrics = dict(payload.get("metrics", {}))
+        recorded = payload.get("compute") or {}  # absent from checkpoints written before it was recorded
+        self.compute_before = Compute.from_dict(recorded)
+        if recorded.get(FLOPS_PER_STEP) is not None:
+            self.flops_per_step = int(recorded[FLOPS_PER_STEP])
 
 
 # ---------------------------------------------------------------- the stage function
@@ -267,8 +303,10 @@ def train(
     Writes `out/ckpt-STEP.pt` every `checkpoint_every` steps and `out/final.pt` at the end (also when
     the collapse detector stops the run early; the checkpoint then says `collapsed`). `stop_after=n`
     stops after n steps and returns `out/ckpt-n.pt` instead, from which `resume_from` continues.
+    Each checkpoint's `compute` says what the run cost up to it (module doc).
     """
-    trainer = Trainer(spec, open_dataset(Path(dataset), spec.data_fraction), logger)  # checks come first
+    meter = ComputeMeter()  # loading the dataset is part of the stage's cost
+    trainer = Trainer(spec, open_dataset(Path(dataset), spec.data_fraction), logger, meter=meter)  # checks first
     if resume_from is not None:
         trainer.resume(read_checkpoint(resume_from))
     out = Path(out)
