@@ -4,7 +4,8 @@ evaluate -> metrics.
 Each task takes the stage's payload (the JSON of its spec, `StageSpec.payload`), the job's key,
 the artifact store's URI and, optionally, where to log in MLflow (`TrackingTarget` as a dict), and
 returns a small JSON-able result: `metrics` ({name: number}, stored in SQL for every run of the
-job), `step`, `artifacts` (records of what was written: name, kind, uri, `sha256:` checksum,
+job), `step`, `compute` (what the stage cost: wall_s, cpu_s, gpu_s, `hjepa_core.compute`; stored in
+its job's columns), `artifacts` (records of what was written: name, kind, uri, `sha256:` checksum,
 size) and `details`. No service object crosses into or out of a task. The caller picks resources:
 
     run_train.options(**ray_options(job.resources)).remote(payload, key, dataset_key, store_uri, tracking)
@@ -17,6 +18,14 @@ its staging directory. Each task body is also a plain function (`*_stage`) that 
 
 Ray retries a task once by itself when its worker process dies (`max_retries=1`); every other
 failure returns to the caller, whose queue decides about retrying.
+
+Compute (issue 17 §4): each stage measures itself. A collection's is the sum of its shard tasks'
+(each writes `compute-shard-NNNNN.json` beside its shard, kept in the dataset) and its finalize
+task's; a training's is what its final checkpoint recorded (the trainer's count, over resumed
+attempts, with the FLOPs, which join its metrics: `flops_per_step`, `flops_total`); an
+evaluation's is measured around `evaluate` (GPU-seconds when a learned planner ran on CUDA). Each
+stage logs them to MLflow once, as `compute/STAGE_wall_s` etc. (`workers.metric_names`). A
+delivery that finds the output published returns the first one's figures.
 """
 
 from __future__ import annotations
@@ -34,10 +43,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # workers render headless; set before
 
 import ray  # noqa: E402
 
+from hjepa_core.compute import FIELDS as COMPUTE_FIELDS  # noqa: E402
+from hjepa_core.compute import FLOPS_PER_STEP, FLOPS_TOTAL, Compute, ComputeMeter  # noqa: E402
 from hjepa_core.logging import MetricLogger, NullLogger  # noqa: E402
 from workers.artifacts import ArtifactStore, artifact_key, open_store  # noqa: E402
 from workers.metric_logger import MlflowMetricLogger  # noqa: E402
-from workers.metric_names import tracked_name  # noqa: E402
+from workers.metric_names import compute_name, tracked_name  # noqa: E402
 from workers.tracking import TrackingTarget  # noqa: E402
 
 DATASET, CHECKPOINT, EVALUATION = "dataset", "checkpoint", "evaluation"  # artifact kinds
@@ -53,6 +64,8 @@ CHECKPOINT_ARTIFACT_DIR = "checkpoint"  # where the final checkpoint lies among 
 # A checkpoint is copied into every MLflow run it serves; past this size only its link is logged.
 CHECKPOINT_UPLOAD_MAX_BYTES = int(os.environ.get("HJEPA_MLFLOW_CHECKPOINT_MAX_MB", "512")) * MIB
 CHECKPOINT_NOT_UPLOADED_TAG = "artifact.checkpoint.not_uploaded"
+SHARD_COMPUTE_FILE = "compute-shard-{index:05d}.json"  # a collection shard's measured compute, beside it
+SHARD_COMPUTE_GLOB = "compute-shard-*.json"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -62,14 +75,22 @@ CHECKPOINT_NOT_UPLOADED_TAG = "artifact.checkpoint.not_uploaded"
 def collect_shard_stage(payload: Mapping[str, Any], key: str, shard: int, store_uri: str) -> dict[str, Any]:
     """Collect shard `shard` of the dataset into its staging directory (one unit of fan-out)."""
     from hjepa_core.data import CollectSpec, collect_shard
+    from hjepa_core.data.store import write_atomic
 
+    meter = ComputeMeter()
     spec = CollectSpec.model_validate(payload)
     store = open_store(store_uri)
     akey = artifact_key(DATASET, key)
     if store.exists(akey):  # the dataset was finished by an earlier delivery
         return {"shard": shard, "reused": True}
-    info = collect_shard(spec, shard, store.staging(akey))
-    return {"shard": shard, "reused": False, "trajectories": info.count, "sha256": info.sha256, "bytes": info.bytes}
+    staging = store.staging(akey)
+    info = collect_shard(spec, shard, staging)
+    record = staging / SHARD_COMPUTE_FILE.format(index=shard)
+    if not record.exists():  # the first delivery to finish the shard records it (MuJoCo runs on CPU: no GPU)
+        write_atomic(record, json.dumps(meter.read().to_dict(), sort_keys=True).encode())
+    compute = Compute.from_dict(json.loads(record.read_text()))
+    return {"shard": shard, "reused": False, "trajectories": info.count, "sha256": info.sha256, "bytes": info.bytes,
+            "compute": compute.to_dict()}
 
 
 def finalize_collect_stage(
@@ -78,26 +99,33 @@ def finalize_collect_stage(
     """Write the manifest once every shard exists and publish the dataset."""
     from hjepa_core.data import CollectSpec, finalize
 
+    meter = ComputeMeter()
     spec = CollectSpec.model_validate(payload)
     store = open_store(store_uri)
     akey = artifact_key(DATASET, key)
     if not store.exists(akey):
         staging = store.staging(akey)
         manifest = finalize(spec, staging)  # names the missing shards if any
+        shards = [Compute.from_dict(json.loads(path.read_text()))
+                  for path in sorted(staging.glob(SHARD_COMPUTE_GLOB))]
+        compute = Compute.total(shards) + meter.read()
         result = {
             "metrics": {"dataset_trajectories": manifest.trajectories, "dataset_bytes": manifest.total_bytes},
             "step": 0,
+            "compute": compute.to_dict(),
             "details": {
                 "dataset_hash": manifest.dataset_hash,
                 "shards": len(manifest.shards),
                 "bytes_per_trajectory": manifest.bytes_per_trajectory,
                 "policy_counts": manifest.policy_counts,
+                "compute_shards": len(shards),  # shards whose compute was recorded (all, unless some predate it)
             },
         }
         _write_result(staging, result)
         store.publish(akey, staging, meta={"stage": "collect", "dataset_hash": manifest.dataset_hash})
         logger = stage_logger(tracking, store, key, "collect")
         _link(logger, store, akey)
+        log_compute(logger, "collect", compute, step=0)
         _close(logger)
         store.unmark(artifact_key(TRACKED, key))
     return _result(store, akey)
@@ -127,20 +155,24 @@ def train_stage(
             logger = stage_logger(tracking, store, key, "train")
             try:
                 final = train(spec, dataset, work, resume_from=resume_from, logger=logger)
+                state = read_checkpoint(final)
+                log_compute(logger, "train", *train_compute(state), step=int(state["step"]))
                 _link(logger, store, akey, FINAL_CHECKPOINT)
                 log_checkpoint(logger, final)
             finally:
                 mlflow = _close(logger)
         else:
             mlflow = {}
-        state = read_checkpoint(final)
+            state = read_checkpoint(final)
+        compute, flops = train_compute(state)
         for periodic in work.glob(PERIODIC_CHECKPOINTS):  # final.pt holds everything; these only served resumption
             periodic.unlink()
         result = {
             # P and D as the stage knows them (the model it built, the trajectories it loaded): every
             # consumer (fits, the demo) reads these instead of re-deriving them from the spec
-            "metrics": {**_numbers(state.get("metrics", {})), **scale_facts(spec, state)},
+            "metrics": {**_numbers(state.get("metrics", {})), **scale_facts(spec, state), **flops},
             "step": int(state["step"]),
+            "compute": compute.to_dict(),
             "details": {
                 "checkpoint": FINAL_CHECKPOINT,
                 "collapsed": bool(state.get("collapsed", False)),
@@ -166,6 +198,14 @@ def scale_facts(spec: Any, state: Mapping[str, Any]) -> dict[str, float]:
             FACTOR_METRICS["D"]: float(state["dataset"]["trajectories"])}
 
 
+def train_compute(state: Mapping[str, Any]) -> tuple[Compute, dict[str, float]]:
+    """A checkpoint's recorded compute: its seconds, and its FLOPs under their metric names (none
+    for a checkpoint written before they were recorded, or by a run that took no step)."""
+    recorded = state.get("compute") or {}
+    flops = {name: float(recorded[name]) for name in (FLOPS_PER_STEP, FLOPS_TOTAL) if recorded.get(name) is not None}
+    return Compute.from_dict(recorded), flops
+
+
 def evaluate_stage(
     payload: Mapping[str, Any],
     key: str,
@@ -176,8 +216,10 @@ def evaluate_stage(
     """Closed-loop evaluation of `checkpoint/{checkpoint_key}` (None: a baseline planner); the
     metrics, per-episode details and rollout GIFs are published as one artifact."""
     from hjepa_core.configs.evaluation import EvalSpec
+    from hjepa_core.devices import resolve_device
     from hjepa_core.evaluation.evaluate import evaluate
 
+    meter = ComputeMeter()
     spec = EvalSpec.model_validate(payload)
     store = open_store(store_uri)
     akey = artifact_key(EVALUATION, key)
@@ -185,17 +227,22 @@ def evaluate_stage(
         checkpoint = None
         if checkpoint_key is not None:
             checkpoint = store.open_dir(artifact_key(CHECKPOINT, checkpoint_key)) / FINAL_CHECKPOINT
+        # a learned planner runs its model where the checkpoint is loaded; the baselines run on CPU
+        gpus = int(checkpoint is not None and resolve_device(spec.planner.device).type == "cuda")
         with store.writer(akey, meta={"stage": "evaluate"}) as out:
             logger = stage_logger(tracking, store, key, "evaluate")
             try:
                 report = evaluate(spec, checkpoint, logger=logger, media_dir=out / "media")
                 _link(logger, store, akey)
+                compute = meter.read(gpus)  # up to its own logging (the last flush to MLflow is not counted)
+                log_compute(logger, "evaluate", compute, step=spec.evaluation.episodes)
             finally:
                 mlflow = _close(logger)  # uploads read the GIFs in `out`: before it moves into place
             metrics = _numbers(report)
             details = {k: v for k, v in report.items() if k not in metrics} | {"mlflow": mlflow}
             # MLflow gets the summary at step `episodes` (after the per-episode points); SQL too.
-            _write_result(out, {"metrics": metrics, "step": spec.evaluation.episodes, "details": details})
+            _write_result(out, {"metrics": metrics, "step": spec.evaluation.episodes, "compute": compute.to_dict(),
+                                "details": details})
         store.unmark(artifact_key(TRACKED, key))
     return _result(store, akey)
 
@@ -297,6 +344,14 @@ def _numbers(values: Mapping[str, Any]) -> dict[str, float]:
 
 def _write_result(directory: Path, result: Mapping[str, Any]) -> None:
     (Path(directory) / RESULT_FILE).write_text(json.dumps(result, sort_keys=True, indent=1))
+
+
+def log_compute(logger: MetricLogger, stage: str, compute: Compute, flops: Mapping[str, float] | None = None,
+                step: int = 0) -> None:
+    """The stage's compute into MLflow, once, at its last step: `compute/STAGE_wall_s` ... and the
+    training's FLOPs (`workers.metric_names` namespaces them)."""
+    figures = {compute_name(stage, field): getattr(compute, field) for field in COMPUTE_FIELDS}
+    logger.log_metrics({**figures, **(flops or {})}, step)
 
 
 def _link(logger: MetricLogger, store: ArtifactStore, akey: str, file: str | None = None) -> None:
