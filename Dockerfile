@@ -16,7 +16,7 @@ WORKDIR /app
 # index, so pip never pulls a CUDA build by accident, then the exact pins of constraints.txt.
 COPY constraints.txt ./
 RUN pip install "torch==2.13.0" --index-url "$TORCH_INDEX_URL" \
- && pip install -c constraints.txt "ray[default]" mlflow fastapi uvicorn sqlalchemy alembic "psycopg[binary]" mujoco gymnasium
+ && pip install -c constraints.txt "ray[default]" "mlflow[auth]" fastapi uvicorn sqlalchemy alembic "psycopg[binary]" mujoco gymnasium
 
 COPY pyproject.toml README.md alembic.ini ./
 COPY hjepa_core hjepa_core
@@ -26,6 +26,6 @@ COPY benchmarks benchmarks
 COPY migrations migrations
 RUN pip install -c constraints.txt .
 
-RUN mkdir -p /data/artifacts /data/mlflow-artifacts /data/api
+RUN mkdir -p /data/artifacts /data/mlflow-artifacts /data/mlflow-auth /data/api
 EXPOSE 8000 5000 6379 10001
 CMD ["hjepa", "--help"]

@@ -3,10 +3,15 @@
 #
 #   echo "RAY_AUTH_TOKEN=$(python -c 'import secrets; print(secrets.token_hex(32))')" >> .env
 #   echo "POSTGRES_PASSWORD=$(python -c 'import secrets; print(secrets.token_hex(16))')" >> .env
+#   echo "MLFLOW_PASSWORD=$(python -c 'import secrets; print(secrets.token_hex(24))')" >> .env
+#   echo "MLFLOW_SECRET_KEY=$(python -c 'import secrets; print(secrets.token_hex(24))')" >> .env
 #   docker compose up -d --build --scale ray-worker=4
 #
 # Members then point the CLI at it: HJEPA_API_URL=http://HOST:8000 HJEPA_TOKEN=... hjepa submit ...
-# and open the MLflow UI at http://HOST:5000 (set MLFLOW_ALLOWED_HOSTS=HOST:5000 for other names).
+# and open the MLflow UI at http://HOST:5000 (set MLFLOW_ALLOWED_HOSTS=HOST:5000 for other names)
+# with the read-only MLflow account an admin made them (README, "Team deployment"). MLflow runs its
+# basic-auth app: it answers no anonymous request, the API and the Ray nodes log as its admin
+# `hjepa` (password MLFLOW_PASSWORD), and every other account may read but not change the sweeps.
 #
 # The commands, ports and environment here are the same as scripts/topology.sh's (which starts this
 # topology natively for the integration tests); tests/workers/test_compose_consistency.py checks it.
@@ -23,6 +28,13 @@ configs:
   create-mlflow-db:
     content: |
       CREATE DATABASE mlflow;
+  mlflow-auth: # scripts/topology.sh auth-ini compose
+    content: |
+      [mlflow]
+      default_permission = READ
+      database_uri = sqlite:////data/mlflow-auth/auth.db
+      authorization_function = mlflow.server.auth:authenticate_request_basic_auth
+      auth_cache_ttl_seconds = 600
 
 services:
   postgres:
@@ -47,6 +59,8 @@ services:
     command:
       - mlflow
       - server
+      - --app-name
+      - basic-auth
       - --backend-store-uri
       - postgresql+psycopg://postgres:${POSTGRES_PASSWORD:-hjepa}@postgres:5432/mlflow
       - --serve-artifacts
@@ -61,10 +75,18 @@ services:
     environment:
       MLFLOW_SERVER_ENABLE_JOB_EXECUTION: "false"
       MLFLOW_SERVER_ALLOWED_HOSTS: mlflow,mlflow:5000,localhost,localhost:*,127.0.0.1:*,${MLFLOW_ALLOWED_HOSTS:-localhost}
+      MLFLOW_AUTH_CONFIG_PATH: /etc/mlflow/auth.ini
+      MLFLOW_AUTH_ADMIN_USERNAME: hjepa
+      MLFLOW_AUTH_ADMIN_PASSWORD: ${MLFLOW_PASSWORD:?set MLFLOW_PASSWORD in .env, see README}
+      MLFLOW_FLASK_SERVER_SECRET_KEY: ${MLFLOW_SECRET_KEY:?set MLFLOW_SECRET_KEY in .env, see README}
+    configs:
+      - source: mlflow-auth
+        target: /etc/mlflow/auth.ini
     ports:
       - "5000:5000"
     volumes:
       - mlflow-artifacts:/data/mlflow-artifacts
+      - mlflow-auth:/data/mlflow-auth # the accounts (SQLite; one MLflow worker)
     depends_on:
       postgres:
         condition: service_healthy
@@ -87,6 +109,8 @@ services:
     environment:
       MUJOCO_GL: egl
       RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN in .env, see README}
+      MLFLOW_TRACKING_USERNAME: hjepa
+      MLFLOW_TRACKING_PASSWORD: ${MLFLOW_PASSWORD:?set MLFLOW_PASSWORD in .env, see README}
     shm_size: 2gb
     volumes:
       - artifacts:/data/artifacts
@@ -106,6 +130,8 @@ services:
     environment:
       MUJOCO_GL: egl
       RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN in .env, see README}
+      MLFLOW_TRACKING_USERNAME: hjepa
+      MLFLOW_TRACKING_PASSWORD: ${MLFLOW_PASSWORD:?set MLFLOW_PASSWORD in .env, see README}
     shm_size: 2gb
     volumes:
       - artifacts:/data/artifacts
@@ -122,6 +148,8 @@ services:
     environment:
       MUJOCO_GL: egl
       RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN in .env, see README}
+      MLFLOW_TRACKING_USERNAME: hjepa
+      MLFLOW_TRACKING_PASSWORD: ${MLFLOW_PASSWORD:?set MLFLOW_PASSWORD in .env, see README}
       HJEPA_DATABASE_URL: postgresql+psycopg://postgres:${POSTGRES_PASSWORD:-hjepa}@postgres:5432/hjepa
       HJEPA_MLFLOW_TRACKING_URI: http://mlflow:5000
       HJEPA_RAY_ADDRESS: ray-head:6380
@@ -144,5 +172,6 @@ services:
 volumes:
   pgdata:
   mlflow-artifacts:
+  mlflow-auth:
   artifacts:
   api-data:

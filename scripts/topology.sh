@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # The team deployment's topology, started natively on one machine (no Docker engine runs here):
 # PostgreSQL (the machine's own, with dedicated databases), an MLflow server (Postgres backend,
-# artifact proxy), a Ray head and one Ray worker node, and the API (migrations, then `hjepa serve`,
-# which also schedules). compose.yaml runs the same services in containers. The ports and the
-# service commands below are their single definition; tests/workers/test_compose_consistency.py
-# checks that compose.yaml says the same.
+# artifact proxy, basic-auth: no anonymous request is answered), a Ray head and one Ray worker node,
+# and the API (migrations, then `hjepa serve`, which also schedules). compose.yaml runs the same
+# services in containers. The ports and the service commands below are their single definition;
+# tests/workers/test_compose_consistency.py checks that compose.yaml says the same.
 #
 #   scripts/topology.sh start              start every service (idempotent) and wait until healthy
 #   scripts/topology.sh stop               stop what `start` started (by its pids); data is kept
@@ -15,6 +15,7 @@
 #   scripts/topology.sh commands [native|compose]     each service's command, tab-separated
 #   scripts/topology.sh environment [native|compose]  each service's environment, tab-separated
 #   scripts/topology.sh ports              the ports, NAME=PORT
+#   scripts/topology.sh auth-ini [native|compose]     the MLflow basic-auth app's configuration file
 #
 # Overrides: TOPOLOGY_DIR (data, logs, pids; default .hjepa/topology) and TOPOLOGY_*_PORT.
 set -euo pipefail
@@ -29,6 +30,11 @@ RAY_CLIENT_PORT=${TOPOLOGY_RAY_CLIENT_PORT:-10001}
 API_PORT=${TOPOLOGY_API_PORT:-8000}
 
 SERVICES=(postgres mlflow ray-head ray-worker api) # start order
+# MLflow's basic-auth app: its admin account is the one the API and the Ray workers log with; members
+# get read-only accounts (README, "Team deployment"). Its password (MLflow wants 12 characters or
+# more) and the app's CSRF key are secrets: .env's MLFLOW_PASSWORD / MLFLOW_SECRET_KEY in compose,
+# files in the data dir natively, never on a command line or in this script's output.
+MLFLOW_USER=hjepa
 START_TIMEOUT_S=180                                 # per service; 2 shared cores can be slow
 STOP_GRACE_S=20                                     # Ray drains for up to 30 s on SIGTERM; we do not wait that long
 
@@ -41,6 +47,9 @@ profile() {
     DB_NAME=hjepa_topology MLFLOW_DB_NAME=hjepa_topology_mlflow PG_USER=postgres
     RAY_NODE_ARGS=(--node-ip-address=127.0.0.1 --num-cpus=1) # two 1-CPU nodes on one machine
     RAY_AUTH="RAY_AUTH_TOKEN_PATH=$DATA/ray-auth-token"
+    MLFLOW_AUTH_INI=$DATA/mlflow-auth.ini MLFLOW_AUTH_DB=sqlite:///$DATA/mlflow-auth.db
+    MLFLOW_SECRETS=() # launch() reads them from $DATA's files (secret_env)
+    MLFLOW_TRACKING_SECRET=()
     API_JOIN_RAY="" # the API runs on the head's machine and attaches to its raylet
     ;;
   compose)
@@ -49,6 +58,10 @@ profile() {
     DB_NAME=hjepa MLFLOW_DB_NAME=mlflow PG_USER='postgres:${POSTGRES_PASSWORD:-hjepa}'
     RAY_NODE_ARGS=() # each container is a node; Ray detects its CPUs and address
     RAY_AUTH='RAY_AUTH_TOKEN=${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN in .env, see README}'
+    MLFLOW_AUTH_INI=/etc/mlflow/auth.ini MLFLOW_AUTH_DB=sqlite:////data/mlflow-auth/auth.db
+    MLFLOW_SECRETS=('MLFLOW_AUTH_ADMIN_PASSWORD=${MLFLOW_PASSWORD:?set MLFLOW_PASSWORD in .env, see README}'
+      'MLFLOW_FLASK_SERVER_SECRET_KEY=${MLFLOW_SECRET_KEY:?set MLFLOW_SECRET_KEY in .env, see README}')
+    MLFLOW_TRACKING_SECRET=('MLFLOW_TRACKING_PASSWORD=${MLFLOW_PASSWORD:?set MLFLOW_PASSWORD in .env, see README}')
     # A Ray driver needs a raylet on its own node: the API container joins as a node with no CPUs.
     API_JOIN_RAY="ray start --address=$RAY_HEAD_HOST:$RAY_PORT --num-cpus=0 --disable-usage-stats && "
     ;;
@@ -62,7 +75,7 @@ profile() {
 command_of() { # NAME -> CMD (array); postgres has none (the machine's server, or the image's)
   case $1 in
   postgres) CMD=() ;;
-  mlflow) CMD=(mlflow server --backend-store-uri "$MLFLOW_BACKEND_URL" --serve-artifacts
+  mlflow) CMD=(mlflow server --app-name basic-auth --backend-store-uri "$MLFLOW_BACKEND_URL" --serve-artifacts
     --artifacts-destination "$DATA/mlflow-artifacts" --host "$BIND" --port "$MLFLOW_PORT" --workers 1) ;;
   ray-head) CMD=(ray start --head --block --port="$RAY_PORT" --ray-client-server-port="$RAY_CLIENT_PORT"
     --include-dashboard=false --disable-usage-stats "${RAY_NODE_ARGS[@]}") ;;
@@ -74,10 +87,11 @@ command_of() { # NAME -> CMD (array); postgres has none (the machine's server, o
 environment_of() { # NAME -> ENV (array of KEY=VALUE)
   case $1 in
   postgres) ENV=() ;;
-  mlflow) ENV=(MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false) ;;
-  ray-head | ray-worker) ENV=(MUJOCO_GL=egl "$RAY_AUTH") ;;
+  mlflow) ENV=(MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false "MLFLOW_AUTH_CONFIG_PATH=$MLFLOW_AUTH_INI"
+    "MLFLOW_AUTH_ADMIN_USERNAME=$MLFLOW_USER" "${MLFLOW_SECRETS[@]}") ;;
+  ray-head | ray-worker) ENV=(MUJOCO_GL=egl "$RAY_AUTH" "MLFLOW_TRACKING_USERNAME=$MLFLOW_USER" "${MLFLOW_TRACKING_SECRET[@]}") ;;
   api) ENV=(
-    MUJOCO_GL=egl "$RAY_AUTH"
+    MUJOCO_GL=egl "$RAY_AUTH" "MLFLOW_TRACKING_USERNAME=$MLFLOW_USER" "${MLFLOW_TRACKING_SECRET[@]}"
     "HJEPA_DATABASE_URL=$DATABASE_URL"
     "HJEPA_MLFLOW_TRACKING_URI=http://$MLFLOW_HOST:$MLFLOW_PORT"
     "HJEPA_RAY_ADDRESS=$RAY_HEAD_HOST:$RAY_PORT"
@@ -87,7 +101,23 @@ environment_of() { # NAME -> ENV (array of KEY=VALUE)
   esac
 }
 
+auth_ini() { # the basic-auth app's configuration: every account may read, none write what it did not create
+  # A password check costs a scrypt hash (0.3 s of CPU here) on every request unless cached; with one
+  # MLflow worker a changed password or a deleted account drops out of the cache at once.
+  printf '%s\n' "[mlflow]" "default_permission = READ" "database_uri = $MLFLOW_AUTH_DB" \
+    "authorization_function = mlflow.server.auth:authenticate_request_basic_auth" "auth_cache_ttl_seconds = 600"
+}
+
 # ---- native process control ----------------------------------------------------------------
+secret_env() { # NAME -> SECRETS (KEY=VALUE from the data dir's secret files), for launch only
+  case $1 in
+  mlflow) SECRETS=("MLFLOW_AUTH_ADMIN_PASSWORD=$(cat "$DATA/mlflow-password")"
+    "MLFLOW_FLASK_SERVER_SECRET_KEY=$(cat "$DATA/mlflow-secret-key")") ;;
+  ray-head | ray-worker | api) SECRETS=("MLFLOW_TRACKING_PASSWORD=$(cat "$DATA/mlflow-password")") ;;
+  *) SECRETS=() ;;
+  esac
+}
+
 pid_file() { echo "$DATA/pids/$1.pid"; }
 
 running() {
@@ -100,7 +130,10 @@ launch() { # NAME: start its command in a session of its own (so stop can end th
   if running "$name"; then echo "$name: already running (pid $(cat "$(pid_file "$name")"))"; return; fi
   command_of "$name"
   environment_of "$name"
-  (exec env "${ENV[@]}" setsid "${CMD[@]}") >"$DATA/logs/$name.log" 2>&1 &
+  secret_env "$name"
+  # exported, not env arguments: a secret on a command line is visible to every user in `ps`
+  (for kv in "${SECRETS[@]}"; do export "${kv?}"; done; exec env "${ENV[@]}" setsid "${CMD[@]}") \
+    >"$DATA/logs/$name.log" 2>&1 &
   echo $! >"$(pid_file "$name")"
   echo "$name: started (pid $!, log $DATA/logs/$name.log)"
 }
@@ -145,6 +178,10 @@ start() {
   echo "postgres: ready ($PG_HOST:$PG_PORT)"
   token=$DATA/ray-auth-token # the cluster's shared secret (Ray uses token auth by default)
   [ -s "$token" ] || (umask 077 && python -c "import secrets; print(secrets.token_hex(32))" >"$token")
+  for secret in mlflow-password mlflow-secret-key; do # MLflow's service account and its CSRF key
+    [ -s "$DATA/$secret" ] || (umask 077 && python -c "import secrets; print(secrets.token_hex(24))" >"$DATA/$secret")
+  done
+  auth_ini >"$MLFLOW_AUTH_INI"
 
   launch mlflow && wait_for mlflow http_ok "http://$MLFLOW_HOST:$MLFLOW_PORT/health"
   launch ray-head && wait_for ray-head ray_nodes_alive 1
@@ -199,6 +236,8 @@ print_env() {
   done
   printf 'export %q\n' "HJEPA_API_URL=http://127.0.0.1:$API_PORT" "MLFLOW_TRACKING_URI=http://$MLFLOW_HOST:$MLFLOW_PORT" \
     "RAY_ADDRESS=$RAY_HEAD_HOST:$RAY_PORT"
+  # the service account's password is read when the line is eval'ed, so it is never printed
+  printf 'export MLFLOW_TRACKING_PASSWORD="$(cat %q)"\n' "$DATA/mlflow-password"
 }
 
 print_table() { # commands|environment PROFILE: one line per service, fields separated by tabs
@@ -219,6 +258,7 @@ clean) clean ;;
 status) status ;;
 env) print_env ;;
 commands | environment) print_table "$1" "${2:-native}" ;;
+auth-ini) profile "${2:-native}"; auth_ini ;;
 ports) printf '%s\n' "postgres=$PG_PORT" "mlflow=$MLFLOW_PORT" "ray-head=$RAY_PORT" "ray-client=$RAY_CLIENT_PORT" "api=$API_PORT" ;;
-*) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+*) sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
 esac

@@ -2,11 +2,13 @@
 
 Everything lives under one data dir (`./.hjepa`, or `HJEPA_DATA_DIR`) unless pointed elsewhere:
 the SQLite database, the local MLflow store and the artifact folder. A team deployment sets
-`HJEPA_DATABASE_URL=postgresql+psycopg://...`, `HJEPA_RAY_ADDRESS` and `HJEPA_MLFLOW_TRACKING_URI`.
+`HJEPA_DATABASE_URL=postgresql+psycopg://...`, `HJEPA_RAY_ADDRESS` and `HJEPA_MLFLOW_TRACKING_URI`,
+and, for an MLflow server behind its basic-auth app, the account the service logs with.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from pydantic import Field, SecretStr, model_validator
@@ -24,6 +26,12 @@ class Settings(BaseSettings):
     mlflow_tracking_uri: str = Field("", description="default: a SQLite MLflow store in the data dir")
     mlflow_artifact_root: str = Field("", description="where MLflow keeps run artifacts; default: data_dir/mlartifacts")
     artifact_root: str = Field("", description="where stage outputs are written; default: data_dir/artifacts")
+    # MLflow's client reads these from MLFLOW_TRACKING_USERNAME / _PASSWORD, which also work as they are
+    # (and are what the Ray nodes need); these let `.env` hold them, see export_mlflow_credentials.
+    mlflow_tracking_username: str | None = Field(None, description="the MLflow server's account for the service "
+                                                                   "(unset: MLflow's MLFLOW_TRACKING_USERNAME applies)")
+    mlflow_tracking_password: SecretStr | None = Field(None, description="its password, never printed (unset: "
+                                                                         "MLFLOW_TRACKING_PASSWORD applies)")
 
     # Admission control
     max_sweep_runs: int = Field(2_000, ge=1, description="largest grid x seeds one sweep may expand to")
@@ -74,6 +82,23 @@ class Settings(BaseSettings):
         if root.startswith("file://"):
             return Path(root.removeprefix("file://"))
         return None if "://" in root else Path(root)
+
+
+MLFLOW_CREDENTIAL_ENV = {"mlflow_tracking_username": "MLFLOW_TRACKING_USERNAME",
+                         "mlflow_tracking_password": "MLFLOW_TRACKING_PASSWORD"}
+
+
+def export_mlflow_credentials(settings: Settings) -> None:
+    """Hand the settings' MLflow account to MLflow's client, which reads MLFLOW_TRACKING_USERNAME and
+    _PASSWORD from the environment at each request (and sends them as HTTP basic auth). Set before a
+    local Ray starts, they reach its workers too; a Ray cluster's nodes need them in their own
+    environment (compose.yaml, scripts/topology.sh). Unset settings leave the environment alone."""
+    for field, name in MLFLOW_CREDENTIAL_ENV.items():
+        value = getattr(settings, field)
+        if isinstance(value, SecretStr):
+            value = value.get_secret_value()
+        if value:
+            os.environ[name] = value
 
 
 class SchedulerConfig(BaseSettings):

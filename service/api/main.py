@@ -19,7 +19,7 @@ from service.api.limits import BodyLimit
 from service.api.read_limit import ReadLimiter
 from service.api.routes import artifacts, fits, health, jobs, runs, suggestions, sweeps, users
 from service.db import Database
-from service.settings import Settings
+from service.settings import Settings, export_mlflow_credentials
 
 
 class BackgroundService(Protocol):
@@ -36,6 +36,7 @@ class BackgroundService(Protocol):
 def create_app(settings: Settings | None = None, services: Sequence[BackgroundService] = (),
                db: Database | None = None) -> FastAPI:
     settings = settings or Settings()
+    export_mlflow_credentials(settings)  # fits are logged to MLflow from the API's own process
     database = db or Database(settings.database_url)
 
     @asynccontextmanager

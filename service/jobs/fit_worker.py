@@ -24,7 +24,7 @@ import uuid
 from service import fits
 from service.db import Database
 from service.jobs.fit_queue import ClaimedFit, FitQueue
-from service.settings import Settings
+from service.settings import Settings, export_mlflow_credentials
 
 log = logging.getLogger("hjepa.fit_worker")
 
@@ -66,6 +66,7 @@ class FitWorker:
             self.settings = settings or self.settings or Settings()
             self.db = db or self.db or Database(self.settings.database_url)
             self.queue = FitQueue(self.db, self.settings)
+            export_mlflow_credentials(self.settings)  # a fit is logged to MLflow
         return self.queue
 
     # -- life cycle -----------------------------------------------------------------------------

@@ -58,7 +58,7 @@ from service.db import Database
 from service.jobs.queue import RESOURCE_FIELDS, ArtifactRecord, ClaimedJob, JobQueue
 from service.jobs.run_records import RunRecords
 from service.jobs.run_tracking import RunTracking
-from service.settings import SchedulerConfig, Settings
+from service.settings import SchedulerConfig, Settings, export_mlflow_credentials
 from service.jobs.states import Stage
 from workers.ray_runtime import init_ray
 from workers.tasks import (
@@ -159,6 +159,7 @@ class Scheduler:
         self.queue = JobQueue(self.db, self.settings)
         self.store_uri = absolute_uri(self.settings.artifact_root)
         self.tracking = RunTracking(RunRecords(self.db), absolute_uri(self.settings.mlflow_tracking_uri), self.config)
+        export_mlflow_credentials(self.settings)  # before a local Ray starts, so its workers inherit them
         init_ray(self.settings.ray_address)
         self._stop.clear()
         self._ready = True

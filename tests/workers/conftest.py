@@ -37,10 +37,11 @@ class MlflowServer:
 
 
 @contextlib.contextmanager
-def running_mlflow(argv: list[str], port: int, log_path: Path) -> Iterator[str]:
+def running_mlflow(argv: list[str], port: int, log_path: Path, env: dict[str, str] | None = None) -> Iterator[str]:
     """Run an `mlflow` command (`server` or `ui`, listening on 127.0.0.1:`port`) until the block ends;
-    yields its address once /health answers. The process group it starts is ended after."""
-    env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false")
+    yields its address once /health answers. The process group it starts is ended after. `env`
+    adds to the environment it gets (the basic-auth app's settings, say)."""
+    env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false", **(env or {}))
     with open(log_path, "w") as log:
         proc = subprocess.Popen([str(Path(sys.executable).with_name("mlflow")), *argv], stdout=log,
                                 stderr=subprocess.STDOUT, env=env, start_new_session=True)

@@ -94,7 +94,8 @@ def test_native_profile_differs_only_in_hosts_paths_and_names():
     assert "--address=127.0.0.1:6380" in native["ray-worker"]
     assert native["api"][-1].startswith("alembic upgrade head && exec hjepa serve")
     env = {name: dict(a.split("=", 1) for a in e) for name, *e in script("environment", "native")}
-    assert env["mlflow"] == {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    assert env["mlflow"]["MLFLOW_AUTH_CONFIG_PATH"].endswith("/mlflow-auth.ini")
+    assert "MLFLOW_AUTH_ADMIN_PASSWORD" not in env["mlflow"]  # read from a file at launch, never printed
     assert env["api"]["HJEPA_DATABASE_URL"] == "postgresql+psycopg://postgres@127.0.0.1:5432/hjepa_topology"
 
 
@@ -103,3 +104,38 @@ def test_scaled_workers_need_no_fixed_names_or_ports(compose):
     assert "container_name" not in worker and "ports" not in worker  # `--scale ray-worker=N` works
     for name in ("ray-head", "ray-worker", "api"):  # every node reaches the artifact store
         assert "artifacts:/data/artifacts" in compose["services"][name]["volumes"]
+
+
+# -- MLflow answers no anonymous request (issue 18 §1) ---------------------------------------
+def test_mlflow_runs_the_basic_auth_app_with_the_scripts_configuration(compose, topology):
+    assert topology["commands"]["mlflow"][2:4] == ["--app-name", "basic-auth"]
+    mlflow = compose["services"]["mlflow"]
+    target = mlflow["environment"]["MLFLOW_AUTH_CONFIG_PATH"]
+    assert {"source": "mlflow-auth", "target": target} in mlflow["configs"]
+    ini = subprocess.run(["bash", str(SCRIPT), "auth-ini", "compose"], capture_output=True, text=True, check=True,
+                         env=CLEAN_ENV).stdout
+    assert compose["configs"]["mlflow-auth"]["content"] == ini
+    assert "default_permission = READ" in ini  # members read; only the service account writes the sweeps
+    auth_db = ini.split("database_uri = sqlite:///", 1)[1].splitlines()[0]
+    assert any(auth_db.startswith(v.split(":")[1] + "/") for v in mlflow["volumes"])  # the accounts persist
+
+
+def test_every_mlflow_client_has_the_service_accounts_credentials(compose, topology):
+    user = topology["environment"]["mlflow"]["MLFLOW_AUTH_ADMIN_USERNAME"]
+    password = topology["environment"]["mlflow"]["MLFLOW_AUTH_ADMIN_PASSWORD"]
+    assert password.startswith("${MLFLOW_PASSWORD:?")  # a secret from .env, not a default
+    for name in ("ray-head", "ray-worker", "api"):
+        env = compose["services"][name]["environment"]
+        assert (env["MLFLOW_TRACKING_USERNAME"], env["MLFLOW_TRACKING_PASSWORD"]) == (user, password), name
+
+
+def test_the_native_scripts_output_holds_no_secret(tmp_path):
+    env = {**CLEAN_ENV, "TOPOLOGY_DIR": str(tmp_path)}
+    (tmp_path / "mlflow-password").write_text("not-to-be-printed-0123456789\n")
+    printed = "".join(subprocess.run(["bash", str(SCRIPT), *args], capture_output=True, text=True, check=True,
+                                     env=env).stdout for args in (["env"], ["environment", "native"]))
+    assert "not-to-be-printed" not in printed
+    # eval'ed, the env lines give the CLI the service account's password, read from its file
+    shell = subprocess.run(["bash", "-c", f'eval "$(bash {SCRIPT} env)"; echo "$MLFLOW_TRACKING_USERNAME:$MLFLOW_TRACKING_PASSWORD"'],
+                           capture_output=True, text=True, check=True, env=env).stdout
+    assert shell.strip() == "hjepa:not-to-be-printed-0123456789"
