@@ -202,6 +202,13 @@ class Client:
         """GET /sweeps/{id}/suggest: the n most informative next cells, each with a sweep document."""
         return self.request("GET", f"/sweeps/{sweep_id}/suggest", params={"n": n, "rank": rank})
 
+    def report(self, sweep_ids: list[int], fmt: str = "zip", mlflow: bool = True) -> httpx.Response:
+        """GET /sweeps/{first}/report?also=...: the report of these sweeps (html, md, or a zip of both with
+        their images); the raw response (its X-Report-Key and X-Report-MLflow headers say more)."""
+        first, *also = sweep_ids
+        return self.response("GET", f"/sweeps/{first}/report",
+                             params={"also": also, "format": fmt, "mlflow": str(mlflow).lower()})
+
     def fit_plot(self, fit_id: int) -> bytes:
         """The fit's plot as PNG bytes."""
         return self.response("GET", f"/fits/{fit_id}/plot.png").content

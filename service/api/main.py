@@ -17,7 +17,7 @@ from service.api import errors
 from service.api.deps import refuse_nul_query
 from service.api.limits import BodyLimit
 from service.api.read_limit import ReadLimiter
-from service.api.routes import artifacts, fits, health, jobs, runs, suggestions, sweeps, users
+from service.api.routes import artifacts, fits, health, jobs, reports, runs, suggestions, sweeps, users
 from service.db import Database
 from service.settings import Settings, export_mlflow_credentials
 
@@ -60,7 +60,7 @@ def create_app(settings: Settings | None = None, services: Sequence[BackgroundSe
     app.state.read_limiter = ReadLimiter(settings.owner_reads_per_minute)
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    for module in (health, users, sweeps, runs, jobs, artifacts, fits, suggestions):
+    for module in (health, users, sweeps, runs, jobs, artifacts, fits, suggestions, reports):
         app.include_router(module.router)
 
     def openapi() -> dict:

@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fit": ("service.cli.fit", "fit the scaling law (Eq. 15) to a CSV or a sweep"),
     "fits": ("service.cli.fits", "list the stored fits with their exponents"),
     "suggest": ("service.cli.suggest", "the next cells to run: where runs shrink the exponents' intervals most"),
+    "report": ("service.cli.report", "the paper's tables, the fit, GIFs and diagnostics of sweeps as HTML + Markdown"),
     "bench": ("service.cli.bench", "run a benchmark and print JSON"),
     "serve": ("service.cli.serve", "migrate the database and run the API (+ scheduler)"),
     "scheduler": ("service.cli.scheduler", "run a scheduler alone: claim jobs and run them on Ray"),

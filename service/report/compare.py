@@ -1,0 +1,133 @@
+"""The paper's tables with our runs beside them (`service.report.paper_tables` says which runs each row
+compares with): runs of one spec (one cell, its seeds) are one comparison, mean ± σ over its
+succeeded runs; a cell's runs still queued, running, failed or cancelled count in `pending`."""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from service import fits
+from service.jobs.states import Stage
+from service.report import paper_tables as paper
+from service.report.contents import NOT_RECORDED, NOT_RUN, ComparedTable, Stat, TableRow
+from service.report.runs import RunFacts, cell_label, provenance
+
+COLLAPSED_METRIC = "collapsed"  # the train stage's latest collapse verdict (1: declared collapsed)
+RANK_METRIC = "rankme_l1"  # shown beside the verdict: the level-1 embedding's RankMe
+
+
+@dataclass
+class Cell:
+    """The runs of one spec: one comparison."""
+
+    spec_hash: str
+    runs: list[RunFacts] = field(default_factory=list)
+
+    @property
+    def first(self) -> RunFacts:
+        return self.runs[0]
+
+    @property
+    def done(self) -> list[RunFacts]:
+        return [r for r in self.runs if r.succeeded]
+
+
+def cells_of(runs: Sequence[RunFacts]) -> list[Cell]:
+    cells: dict[str, Cell] = {}
+    for run in runs:
+        cells.setdefault(run.spec_hash, Cell(run.spec_hash)).runs.append(run)
+    return list(cells.values())
+
+
+def matches(match: paper.Match, run: RunFacts) -> bool:
+    spec = run.spec
+    if run.task != match.task or run.planner not in match.planners:
+        return False
+    if match.fraction is not None and abs(float(spec["data"]["fraction"]) - match.fraction) > 1e-9:
+        return False
+    if match.ablation is not None and run.ablation != match.ablation:
+        return False
+    if match.presets is not None and spec["model"].get("preset") not in match.presets:
+        return False
+    if match.levels is not None and run.levels != match.levels:
+        return False
+    if match.stride is not None and (run.levels < 2 or int(spec["model"]["stride"]) != match.stride):
+        return False
+    return match.shared is None or run.shared == match.shared
+
+
+def stat(values: Sequence[float]) -> Stat | None:
+    """Mean and σ (ddof = 1, as hjepa_core.evaluation.metrics.sample_std; 0 for one value)."""
+    if not values:
+        return None
+    return Stat(statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0, len(values))
+
+
+def iterations_to_threshold(successes: Sequence[float], threshold: float) -> int | None:
+    """Table I's iterations: the first (1-based) whose success reaches the threshold (as
+    hjepa_core.evaluation.metrics.iterations_to_threshold, without importing the evaluation stack)."""
+    return next((i for i, s in enumerate(successes, start=1) if s >= threshold), None)
+
+
+
+
+def collapse_verdict(run: RunFacts) -> str:
+    """The collapse detector's verdict on a run's model: its latest `collapsed` metric, else the train
+    job's result."""
+    flag = run.metrics.get(COLLAPSED_METRIC)
+    if flag is None:
+        train = run.jobs.get(Stage.train)
+        flag = None if train is None or "collapsed" not in train.details else float(train.details["collapsed"])
+    if flag is None:
+        return f"seed {run.seed}: {NOT_RECORDED}"
+    verdict = "collapsed" if flag >= 0.5 else "no collapse"
+    rank = run.metrics.get(RANK_METRIC)
+    return f"seed {run.seed}: {verdict}" + (f" (RankMe {rank:.3g})" if rank is not None else "")
+
+
+def _ours(table: paper.PaperTable, column: str, cell: Cell, every: Sequence[RunFacts]) -> Stat | float | int | str | None:
+    done = cell.done
+    successes = [r.success for r in done]
+    if column == paper.COLLAPSE:
+        return "; ".join(collapse_verdict(r) for r in cell.runs)
+    if not done:
+        return "no run finished"
+    if column == paper.SUCCESS:
+        return stat(successes)
+    if column in table.sigma_columns:
+        return stat(successes).std  # type: ignore[union-attr]
+    if column == paper.TIME_H:
+        hours = [r.wall_seconds / 3600 for r in done if r.wall_seconds is not None]
+        return stat(hours) or NOT_RECORDED
+    if column == paper.ITERATIONS:
+        same = [r.success for r in every if r.succeeded and r.planner == cell.first.planner and r.task == cell.first.task]
+        found = iterations_to_threshold(same, paper.ITERATION_THRESHOLD)
+        return found if found is not None else f"not reached in {len(same)}"
+    if column == paper.PARAMS_M:
+        values = [r.metrics[fits.PARAMS_METRIC] / 1e6 for r in done if fits.PARAMS_METRIC in r.metrics]
+        return statistics.fmean(values) if values else NOT_RECORDED
+    if column == paper.LEVELS:
+        return cell.first.levels
+    if column == paper.TRAJECTORIES:
+        values = [r.metrics[fits.TRAJECTORIES_METRIC] for r in done if fits.TRAJECTORIES_METRIC in r.metrics]
+        return int(round(statistics.fmean(values))) if values else NOT_RECORDED
+    raise ValueError(f"no measure of ours for column {column!r}")
+
+
+def compare(table: paper.PaperTable, cells: Sequence[Cell], every: Sequence[RunFacts]) -> ComparedTable:
+    """The paper's table with our matching cells beside each row (`paper_tables` module doc)."""
+    ours_columns = table.columns + table.ours_only
+    rows = []
+    for prow in table.rows:
+        matched = [c for c in cells if matches(prow.match, c.first)]
+        if not matched:
+            rows.append(TableRow(prow.label, "", prow.values, {c: NOT_RUN for c in ours_columns}, None, False))
+        for cell in matched:
+            ours = {column: _ours(table, column, cell, every) for column in ours_columns}
+            rows.append(TableRow(prow.label, cell_label(cell.first.spec), prow.values, ours, provenance(cell.runs),
+                                 True, pending=len(cell.runs) - len(cell.done)))
+    percent = tuple(c for c in table.columns if c == paper.SUCCESS)
+    return ComparedTable(table.number, table.title, table.section, table.columns, table.paper_only, table.ours_only,
+                         percent, tuple(rows), table.notes)
