@@ -20,6 +20,9 @@ still queued or running, failed or cancelled are left out and counted in `select
        to the spec: P counted from the model config (`hjepa_core.models.parameter_count`, the same
        count), D as the prefix of the collection the fraction keeps (`prefix_count`, as the trainer);
   `L`  hierarchy levels built: model.levels, or 1 under ablations.no_level2;
+  `C`  training compute: the total FLOPs of the run's training (the `flops_total` metric the train
+       stage reports, `hjepa_core.compute`), so success can be fitted against compute as the
+       Chinchilla analyses fit loss; a run trained before FLOPs were counted has no C (422, naming it);
   `spec.PATH`  a numeric field of the run's spec, e.g. `spec.model.stride`;
   any other name: a metric of the run;
 - evaluation episodes (the `episodes` metric, else the spec's evaluation.episodes), from which the
@@ -56,6 +59,7 @@ from hjepa_core.configs.planner import LEARNED_KINDS
 from hjepa_core.configs.scaling import ScalingFitConfig
 from hjepa_core.configs.sweep import field_path_error
 from hjepa_core.scaling import (
+    COMPUTE_FACTOR,
     EQ15_FACTORS,
     EQ15_TRANSFORM,
     FACTOR_METRICS,
@@ -75,8 +79,9 @@ SUCCESS_METRIC = SUCCESS_RATE  # summarize_episodes: share of episodes ending wi
 EPISODES_METRIC = "episodes"  # summarize_episodes: episodes evaluated
 PARAMS_METRIC = FACTOR_METRICS["P"]  # P as the train stage reports it
 TRAJECTORIES_METRIC = FACTOR_METRICS["D"]  # D as the train stage reports it
+COMPUTE_METRIC = FACTOR_METRICS[COMPUTE_FACTOR]  # C: the training's total FLOPs, as the train stage reports them
 SPEC_PREFIX = "spec."
-MODEL_FACTORS = frozenset(EQ15_FACTORS)  # factors that only a learned world model has
+MODEL_FACTORS = frozenset({*EQ15_FACTORS, COMPUTE_FACTOR})  # factors that only a learned world model has
 EPISODES_COLUMN = "evaluation episodes"  # the weights column handed to the fitter (not a metric name)
 RUN_ID_COLUMN = "run_id"
 
@@ -135,7 +140,8 @@ class FitRequest(StrictModel):
     transform: Literal[tuple(TARGET_TRANSFORMS)] = Field(
         EQ15_TRANSFORM, description="y = transform(target); Eq. 15 fits 1 - success")
     factors: list[str] = Field(default_factory=lambda: list(EQ15_FACTORS), min_length=1, max_length=MAX_FACTORS,
-                               description="P, D, L, spec.PATH (a numeric spec field) or a metric name")
+                               description="P, D, L, C (training FLOPs), spec.PATH (a numeric spec field) "
+                                           "or a metric name")
     name: str = Field("", max_length=NAME_LENGTH)
     config: ScalingFitConfig = Field(default_factory=ScalingFitConfig,
                                      description="bootstrap resamples, seed, confidence, search settings")
@@ -282,6 +288,13 @@ def _factor_value(name: str, run_id: int, spec: dict[str, Any], metrics: dict[st
         return metrics[TRAJECTORIES_METRIC] if TRAJECTORIES_METRIC in metrics else float(trajectories_used(spec))
     if name == "L":
         return float(1 if spec["ablations"]["no_level2"] else spec["model"]["levels"])
+    if name == COMPUTE_FACTOR:  # measured by the trainer only: no spec can say it
+        if COMPUTE_METRIC not in metrics:
+            raise FitRequestError(("body", "factors", index),
+                                  f"factor 'C' (training FLOPs) is unknown for run {run_id}: it has no "
+                                  f"{COMPUTE_METRIC!r} metric (trained before FLOPs were counted); leave it out "
+                                  "or select runs that have it, e.g. runs.metric flops_total>0")
+        return metrics[COMPUTE_METRIC]
     if name.startswith(SPEC_PREFIX):
         value: Any = spec
         for part in name.removeprefix(SPEC_PREFIX).split("."):

@@ -8,6 +8,7 @@ Prints the parameters with their bootstrap intervals; `--json` prints one JSON o
 
     hjepa fit 3                                  # sweep 3 through the API: 1 - success_rate over P, D, L
     hjepa fit 3 --factors P,D --bootstrap 2000 --plot fit.png --json
+    hjepa fit 3 --factors C                      # success against training compute (FLOPs), as Chinchilla
     hjepa fit 1 2 --spec task=reach              # the runs of several sweeps, filtered as `hjepa runs` does
 
 `--csv` fits here, without a server (`hjepa_core.cli.fit`). `hjepa fit SWEEP` asks the service
@@ -47,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--target", help="column fitted as y (after --transform); a sweep: metric, default "
                                          f"{SWEEP_DEFAULT_TARGET}")
     parser.add_argument("--factors", help="comma-separated factor columns, e.g. P,D,L; a sweep: P, D, L, "
-                                          "spec.PATH or metric names, default P,D,L")
+                                          "C (training FLOPs), spec.PATH or metric names, default P,D,L")
     parser.add_argument("--transform", choices=sorted(TARGET_TRANSFORMS),
                         help="y = transform(target); default x for --csv, 1-x (Eq. 15) for a sweep")
     weighting = parser.add_mutually_exclusive_group()
