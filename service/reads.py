@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session, aliased
 from hjepa_core.configs.sweep import field_path_error
 from service.tables import Artifact, ExperimentSpecRecord, Job, Metric, Run, RunJob, Sweep, User, job_dependencies
 from service.jobs.states import JobStatus, RunStatus, Stage
-from workers.metric_names import stored_name
+from workers.metric_names import COMPUTE_FIELDS, compute_name, stored_name
 
 METRIC_FILTER = re.compile(r"^(?P<key>[A-Za-z0-9_./:-]+)(?P<op>>=|<=|==|!=|=|>|<)(?P<value>.+)$")
 OPERATORS = {">=": "__ge__", "<=": "__le__", "==": "__eq__", "=": "__eq__", "!=": "__ne__", ">": "__gt__",
@@ -118,15 +118,33 @@ def list_runs(session: Session, filters: RunFilters, limit: int, offset: int) ->
     total = session.scalar(sa.select(sa.func.count()).select_from(Run).where(*conditions)) or 0
     rows = session.execute(sa.select(Run, User.name).join(User, User.id == Run.owner_id).where(*conditions)
                            .order_by(Run.id).limit(limit).offset(offset)).all()
-    metrics = latest_metrics(session, [run.id for run, _ in rows])
-    return [run_dict(run, owner, metrics.get(run.id, {})) for run, owner in rows], total
+    ids = [run.id for run, _ in rows]
+    metrics, compute = latest_metrics(session, ids), run_compute(session, ids)
+    return [run_dict(run, owner, metrics.get(run.id, {}), compute.get(run.id, {})) for run, owner in rows], total
 
 
-def run_dict(run: Run, owner: str, metrics: dict[str, float]) -> dict[str, Any]:
+def run_dict(run: Run, owner: str, metrics: dict[str, float], compute: dict[str, float] | None = None) -> dict[str, Any]:
     return {"id": run.id, "sweep_id": run.sweep_id, "owner": owner, "cell": run.cell, "seed": run.seed,
             "status": run.status, "params": run.params, "spec_hash": run.spec_hash,
             "mlflow_run_id": run.mlflow_run_id, "created_at": run.created_at, "updated_at": run.updated_at,
-            "metrics": metrics}
+            "metrics": metrics, "compute": compute or {}}
+
+
+def run_compute(session: Session, run_ids: Sequence[int]) -> dict[int, dict[str, float]]:
+    """Each run's measured compute: its stage jobs' columns as `STAGE_wall_s`, `STAGE_cpu_s`,
+    `STAGE_gpu_s` (`workers.metric_names.compute_name`), those measured only. A job that several runs
+    share (one collection, one training) is shown whole in each of them."""
+    if not run_ids:
+        return {}
+    columns = [getattr(Job, name) for name in COMPUTE_FIELDS]
+    rows = session.execute(sa.select(RunJob.run_id, Job.stage, *columns).join(Job, Job.id == RunJob.job_id)
+                           .where(RunJob.run_id.in_(list(run_ids))))
+    out: dict[int, dict[str, float]] = defaultdict(dict)
+    for run_id, stage, *values in rows:
+        for name, value in zip(COMPUTE_FIELDS, values, strict=True):
+            if value is not None:
+                out[run_id][compute_name(stage.value, name)] = value
+    return out
 
 
 def latest_metrics(session: Session, run_ids: Sequence[int]) -> dict[int, dict[str, float]]:

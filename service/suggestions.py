@@ -23,8 +23,10 @@ analysis on the fit's bootstrap draws). This module connects it to a stored swee
   those axes, so the cell is run the way the sweep ran its cells). A cell the fit already has runs at
   gets new seeds (after the sweep's largest), since the same seeds would be the same jobs.
 - the cost in CPU-seconds: measured, not modelled from first principles. A stage job's CPU-seconds
-  are its wall time (finished_at - started_at of the attempt that succeeded) times the CPUs it
-  reserved (num_cpus), shared equally among the runs that use the job; a run's cost is its train and
+  are what its stage measured it used (`jobs.cpu_s`, issue 17 §4: `hjepa_core.compute`); for a job
+  finished before that was stored, its wall time (finished_at - started_at of the attempt that
+  succeeded) times the CPUs it reserved (num_cpus). Either is shared equally among the runs that
+  use the job; a run's cost is its train and
   evaluate jobs' (a new cell of the sweep reuses the sweep's collection: the fraction is not part of
   it). `CostModel` fits c * P^b to the fitted runs' costs and a cell costs its runs times c * P^b.
   Without any measured run the cost is None and the answer says so.
@@ -174,14 +176,18 @@ def run_cpu_seconds(session, run_ids: Sequence[int]) -> dict[int, float]:
         return {}
     sharers = (sa.select(RunJob.job_id, sa.func.count().label("runs")).group_by(RunJob.job_id).subquery())
     rows = session.execute(
-        sa.select(RunJob.run_id, Job.stage, Job.started_at, Job.finished_at, Job.num_cpus, sharers.c.runs)
+        sa.select(RunJob.run_id, Job.stage, Job.cpu_s, Job.started_at, Job.finished_at, Job.num_cpus, sharers.c.runs)
         .join(Job, Job.id == RunJob.job_id).join(sharers, sharers.c.job_id == RunJob.job_id)
         .where(RunJob.run_id.in_(list(run_ids)), Job.stage.in_(COSTED_STAGES), Job.status == JobStatus.succeeded,
-               Job.started_at.is_not(None), Job.finished_at.is_not(None))).all()
+               sa.or_(Job.cpu_s.is_not(None), sa.and_(Job.started_at.is_not(None), Job.finished_at.is_not(None))))
+    ).all()
     seconds: dict[int, dict[str, float]] = {}
     for row in rows:
-        wall = max((row.finished_at - row.started_at).total_seconds(), 0.0)
-        seconds.setdefault(row.run_id, {})[row.stage] = wall * max(row.num_cpus, 0.0) / max(row.runs, 1)
+        if row.cpu_s is not None:  # measured by the stage
+            cpu = row.cpu_s
+        else:  # a job from before the stages measured themselves: its elapsed time x its reserved CPUs
+            cpu = max((row.finished_at - row.started_at).total_seconds(), 0.0) * max(row.num_cpus, 0.0)
+        seconds.setdefault(row.run_id, {})[row.stage] = cpu / max(row.runs, 1)
     return {run_id: sum(stages.values()) for run_id, stages in seconds.items() if len(stages) == len(COSTED_STAGES)}
 
 
@@ -259,7 +265,8 @@ def suggest_for_sweep(db: Database, sweep_id: int, n: int = 3, rank: Rank = "gai
         "widths_now": found[0].widths_now if found else {},
         "cost_model": None if costs is None else costs.to_dict(),
         "cost_note": None if costs is not None else
-        "no stage timings are stored for the fitted runs (train and evaluate jobs with start and finish); "
+        "no stage timings are stored for the fitted runs (train and evaluate jobs with measured CPU-seconds, "
+        "or a start and finish); "
         "cpu_seconds is unknown",
         "method": METHOD,
         "suggestions": suggestions,

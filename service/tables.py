@@ -21,6 +21,11 @@ NAME_LENGTH = 128
 HASH_LENGTH = 64
 IDEMPOTENCY_KEY_LENGTH = 200
 MAX_ID = 2**31 - 1  # ids are 32-bit integers in both databases
+COMPUTE_COMMENTS = {  # the jobs' compute columns (migration 0003 writes the same comments)
+    "wall_s": "seconds the stage's tasks ran (a collection: its shards' and finalize's, summed)",
+    "cpu_s": "CPU-seconds of the stage's processes over those seconds",
+    "gpu_s": "wall seconds on CUDA times the devices used; 0 on CPU",
+}
 
 
 def utcnow() -> datetime:
@@ -177,6 +182,11 @@ class Job(Base):
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
     started_at: Mapped[datetime | None]
     finished_at: Mapped[datetime | None]
+    # what the stage measured it cost (issue 17 §4, hjepa_core.compute); NULL: not measured (a job
+    # unfinished, or finished before 0003). finished_at - started_at is the last attempt's elapsed time.
+    wall_s: Mapped[float | None] = mapped_column(sa.Float(precision=53), comment=COMPUTE_COMMENTS["wall_s"])
+    cpu_s: Mapped[float | None] = mapped_column(sa.Float(precision=53), comment=COMPUTE_COMMENTS["cpu_s"])
+    gpu_s: Mapped[float | None] = mapped_column(sa.Float(precision=53), comment=COMPUTE_COMMENTS["gpu_s"])
 
     @property
     def resources(self) -> dict[str, float]:

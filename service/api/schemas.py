@@ -98,6 +98,10 @@ class RunOut(BaseModel):
     created_at: datetime
     updated_at: datetime
     metrics: dict[str, float] = Field(default_factory=dict, description="latest value of each metric")
+    compute: dict[str, float] = Field(
+        default_factory=dict, description="what its stage jobs measured they cost: STAGE_wall_s, STAGE_cpu_s, "
+        "STAGE_gpu_s for collect, train and evaluate (a job shared by several runs is shown whole in each); "
+        "the training's FLOPs are metrics: flops_per_step, flops_total")
 
 
 class JobSummary(Out):
@@ -115,6 +119,9 @@ class JobSummary(Out):
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
+    wall_s: float | None = Field(None, description="seconds its stage's tasks ran (a collection: shards + finalize)")
+    cpu_s: float | None = Field(None, description="CPU-seconds its stage used over them")
+    gpu_s: float | None = Field(None, description="wall seconds on CUDA times the devices used; 0 on CPU")
     error: str | None
 
 

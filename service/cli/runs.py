@@ -1,11 +1,13 @@
 """`hjepa runs`: list runs, filtered by sweep, status, spec fields and metric thresholds.
 
 `--columns` picks what each row shows, by name: a run field (id, sweep_id, owner, status, seed), a
-grid parameter (model.preset) or a metric (success_rate, or eval/success_rate as MLflow names it:
-`workers.metric_names`). `--csv` writes the page as CSV, the table
-`hjepa fit --csv` reads:
+grid parameter (model.preset), a metric (success_rate, or eval/success_rate as MLflow names it:
+`workers.metric_names`) or a stage's measured compute (train_cpu_s, collect_wall_s, evaluate_gpu_s;
+the training's FLOPs are the metrics flops_per_step and flops_total). `--csv` writes the page as CSV,
+the table `hjepa fit --csv` reads:
 
     hjepa runs --sweep 1 --limit 1000 --csv --columns params,trajectories,model.levels,success_rate > runs.csv
+    hjepa runs --sweep 1 --columns id,model.preset,train_wall_s,train_cpu_s,flops_total,success_rate
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--metric", action="append", default=[], metavar="KEY>=NUMBER",
                         help="latest metric value passes a threshold, e.g. success_rate>=0.5 (repeatable)")
     parser.add_argument("--columns", type=lambda text: [c.strip() for c in text.split(",") if c.strip()],
-                        metavar="A,B,...", help="show these run fields, grid parameters or metrics, by name")
+                        metavar="A,B,...",
+                        help="show these run fields, grid parameters, metrics or compute figures "
+                             "(train_cpu_s, ...), by name")
     parser.add_argument("--csv", action="store_true", help="write the page as CSV (header row first)")
     add_page_arguments(parser)
 
@@ -50,18 +54,23 @@ RUN_FIELDS = ("id", "sweep_id", "owner", "status", "seed")
 
 
 def cell(run: dict[str, Any], column: str) -> Any:
-    """A run's value for `column`: a run field, else a grid parameter, else a metric ('' if it has none)."""
+    """A run's value for `column`: a run field, else a grid parameter, else a metric, else a stage's
+    measured compute ('' if it has none)."""
     if column in RUN_FIELDS:
         return run[column]
     if column in run["params"]:
         return run["params"][column]
-    return run["metrics"].get(stored_name(column), "")  # `eval/success_rate` as MLflow names it: `success_rate`
+    name = stored_name(column)  # `eval/success_rate` as MLflow names it: `success_rate`
+    if name in run["metrics"]:
+        return run["metrics"][name]
+    return run.get("compute", {}).get(name, "")
 
 
 def default_columns(items: list[dict]) -> list[str]:
     params = sorted({k for r in items for k in r["params"]})
     metrics = sorted({k for r in items for k in r["metrics"]})
-    return [*RUN_FIELDS, *params, *metrics]
+    compute = sorted({k for r in items for k in r.get("compute", {})})
+    return [*RUN_FIELDS, *params, *metrics, *compute]
 
 
 def write_csv(items: list[dict], columns: list[str]) -> None:

@@ -19,6 +19,7 @@ fewest leased/running jobs first, then priority (higher first), then age.
 from __future__ import annotations
 
 import heapq
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -72,6 +73,17 @@ class ClaimedJob:
 def backoff_seconds(attempt: int, base: float, cap: float) -> float:
     """Delay before retrying after attempt `attempt` (1-based): base * 2**(attempt - 1), capped."""
     return min(cap, base * 2 ** max(0, attempt - 1))
+
+
+def job_compute(compute: Any) -> dict[str, float | None]:
+    """A stage result's `compute` as the job's columns: each a finite number >= 0, else None (not measured)."""
+    compute = compute if isinstance(compute, Mapping) else {}
+    values: dict[str, float | None] = {}
+    for name in sql.COMPUTE_COLUMNS:
+        value = compute.get(name)
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+        values[name] = float(value) if ok else None
+    return values
 
 
 def fair_share_order(candidates: Mapping[int, Sequence[Any]], active: Mapping[int, int], n: int,
@@ -223,14 +235,18 @@ class JobQueue:
     # -- outcomes -------------------------------------------------------------------------------
     def complete(self, job_id: int, result: Mapping[str, Any], artifacts: Sequence[ArtifactRecord] = (),
                  worker_id: str | None = None, log_tail: str | None = None) -> bool:
-        """Record success, its artifacts and `result["metrics"]` ({name: number}, stored for every
-        run that needs the job), then release the dependants. False if the job was not active
-        (cancelled, or re-leased to another worker after its lease expired)."""
+        """Record success, its artifacts, `result["metrics"]` ({name: number}, stored for every
+        run that needs the job) and `result["compute"]` (the stage's wall_s, cpu_s, gpu_s: the job's
+        columns, not kept in its stored result), then release the dependants. False if the job was
+        not active (cancelled, or re-leased to another worker after its lease expired)."""
+        compute = job_compute(result.get("compute"))
+        stored = {key: value for key, value in result.items() if key != "compute"}
         def work(session: Session) -> bool:
             connection = session.connection()
             now = self.clock()
-            params = {"job_id": job_id, "holder": worker_id, "new_result": dict(result), "now": now,
-                      "new_log_tail": None if log_tail is None else log_tail[-LOG_TAIL_CHARS:]}
+            params = {"job_id": job_id, "holder": worker_id, "new_result": stored, "now": now,
+                      "new_log_tail": None if log_tail is None else log_tail[-LOG_TAIL_CHARS:],
+                      **{f"new_{name}": value for name, value in compute.items()}}
             if connection.execute(sql.complete(worker_id is not None, log_tail is not None), params).first() is None:
                 return False
             if artifacts:

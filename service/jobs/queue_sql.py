@@ -8,7 +8,8 @@ objects on these paths.
 
 Parameters: `now`, `n`, `worker_id` (`worker` for ADOPT), `lease_expires_at`, `ids` (an expanding list),
 one per resource limit, named after the resource; for completion `job_id`, `holder` (the
-worker id), `new_result` and `new_log_tail` (bind names may not repeat a column's name in an UPDATE).
+worker id), `new_result`, `new_log_tail` and `new_wall_s`, `new_cpu_s`, `new_gpu_s` (bind names may
+not repeat a column's name in an UPDATE).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from service.tables import Artifact, Job, Metric, RunJob, User, job_dependencies
 from service.jobs.states import JOB_ACTIVE, JobStatus
 
 RESOURCE_FIELDS = ("num_cpus", "num_gpus", "memory_mb")
+COMPUTE_COLUMNS = ("wall_s", "cpu_s", "gpu_s")  # a finished job's measured compute (hjepa_core.compute.FIELDS)
 # What the fair-share choice needs of each candidate (not the payload)
 CANDIDATE_COLUMNS = ("id", "owner_id", "priority", "created_at", *RESOURCE_FIELDS)
 # What a ClaimedJob needs of the job row
@@ -108,7 +110,7 @@ def complete(by_worker: bool, with_log_tail: bool) -> sa.Update:
         where.append(jobs.c.worker_id == sa.bindparam("holder"))
     values = {"status": JobStatus.succeeded, "result": sa.bindparam("new_result", type_=jobs.c.result.type),
               "error": None, "finished_at": sa.bindparam("now"), "updated_at": sa.bindparam("now"),
-              "lease_expires_at": None}
+              "lease_expires_at": None, **{name: sa.bindparam(f"new_{name}") for name in COMPUTE_COLUMNS}}
     if with_log_tail:
         values["log_tail"] = sa.bindparam("new_log_tail")
     return sa.update(jobs).where(*where).values(**values).returning(jobs.c.id)

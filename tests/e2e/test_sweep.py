@@ -54,6 +54,9 @@ def test_a_sweep_goes_through_the_api_queue_scheduler_and_ray(local_ray, service
     assert len(jobs) == 9 and all(j.status == JobStatus.succeeded and j.attempts == 1 for j in jobs)
     [collect] = [j for j in jobs if j.stage == Stage.collect]
     assert collect.result["details"]["shards"] == 2  # fanned out over both shards, then finalized
+    # every stage measured what it cost (issue 17 §4): its job's columns, on CPU no GPU-seconds
+    assert all(j.wall_s > 0 and j.cpu_s > 0 and j.gpu_s == 0.0 for j in jobs)
+    assert collect.result["details"]["compute_shards"] == 2 and "compute" not in collect.result
     store = open_store(service.settings.artifact_root)
     with service.db.read() as session:
         artifacts = {a.job_id: a for a in session.scalars(sa.select(Artifact))}
@@ -71,6 +74,7 @@ def test_a_sweep_goes_through_the_api_queue_scheduler_and_ray(local_ray, service
         assert run.status == RunStatus.succeeded
         metrics = service.metrics(run.id)  # kept in SQL, whatever MLflow does
         assert metrics["dataset_trajectories"] == 4.0 and "loss" in metrics
+        assert metrics["flops_total"] == 4 * metrics["flops_per_step"] > 0  # 4 training steps
         assert 0.0 <= metrics["success_rate"] <= 1.0
         tracked = found[str(run.id)]
         assert tracked.info.run_id == run.mlflow_run_id and tracked.info.status == "FINISHED"
@@ -84,6 +88,8 @@ def test_a_sweep_goes_through_the_api_queue_scheduler_and_ray(local_ray, service
         assert tracked.data.metrics["eval/success_rate"] == metrics["success_rate"]
         assert sorted(m.step for m in client.get_metric_history(run.mlflow_run_id, "train/loss")) == [0, 1, 2, 3]
         assert "success_rate" not in tracked.data.metrics and "loss" not in tracked.data.metrics
+        assert tracked.data.metrics["compute/flops_total"] == metrics["flops_total"]
+        assert {f"compute/{stage}_cpu_s" for stage in ("collect", "train", "evaluate")} <= set(tracked.data.metrics)
         assert tracked.data.tags["artifact.checkpoint"].endswith("/final.pt")
         assert "checkpoint/final.pt" in {f.path for f in client.list_artifacts(run.mlflow_run_id, "checkpoint")}
         assert tracked.data.tags["mlflow.user"] == "e2e"  # the UI's "Created by"

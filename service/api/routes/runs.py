@@ -54,8 +54,9 @@ def get_run(run_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, An
     jobs = session.scalars(sa.select(Job).join(RunJob, RunJob.job_id == Job.id)
                            .where(RunJob.run_id == run.id).order_by(Job.id)).all()
     metrics = reads.latest_metrics(session, [run.id]).get(run.id, {})
+    compute = reads.run_compute(session, [run.id]).get(run.id, {})
     spec = session.get(ExperimentSpecRecord, run.spec_hash).spec
-    return {**reads.run_dict(run, owner, metrics), "spec": spec, "jobs": jobs}
+    return {**reads.run_dict(run, owner, metrics, compute), "spec": spec, "jobs": jobs}
 
 
 @router.get("/runs/{run_id}/metrics", response_model=list[MetricOut])
