@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("service.cli.serve", "migrate the database and run the API (+ scheduler)"),
     "scheduler": ("service.cli.scheduler", "run a scheduler alone: claim jobs and run them on Ray"),
     "submit": ("service.cli.submit", "submit a sweep spec (YAML or JSON) to the API"),
+    "study": ("service.cli.study", "submit a shipped study (the paper's tables, at scale cpu or paper) to the API"),
     "status": ("service.cli.status", "progress bars of a sweep"),
     "sweeps": ("service.cli.sweeps", "list sweeps with their runs per status"),
     "runs": ("service.cli.runs", "list runs with filters (sweep, status, spec fields, metrics)"),

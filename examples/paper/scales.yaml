@@ -1,0 +1,49 @@
+# The two scales of the paper's study (`hjepa study paper --scale cpu|paper`, service/studies.py).
+#
+# Every sweep of examples/paper/table*.yaml is written once, with only what its table varies; the study
+# merges it over one of these blocks (mappings merge key by key, a list or a value is replaced whole),
+# then over the sweep's own `scales.SCALE` overlay where it has one, names it NAME-SCALE and tags it with
+# the study `paper-cpu` or `paper`. Because every table takes its data, model and train blocks from here,
+# the runs the tables have in common are the same stage work: one collection per task, and one training
+# per (model, seed) whatever the planner and whichever tables use it (stage keys, hjepa_core/configs/stages.py).
+#
+# cpu: this 2-core machine, about 2 hours for the whole set: 135 runs in 7 sweeps, 172 distinct jobs
+#   (2 collections, 70 trainings, 100 evaluations; `hjepa study paper --scale cpu --dry-run` lists them).
+#   The CPU recipe (the commands' defaults: 300 trajectories of 100 steps, `micro` with the per-frame
+#   latent, 3,000 steps at batch 64, 20 evaluation episodes) in STATE mode, which the tables allow (they
+#   compare planners, sizes, data and ablations, not the encoder): a pixel training costs 9-10 min on one
+#   core, a state one about a tenth. 5 seeds everywhere (the paper reports σ in Tables I, III and IV).
+#   Estimate from measured stage times (not a measured run of the set): trainings ~60 s each (3,000
+#   state steps; mini ~3x, nano ~0.5x) -> ~4,700 core-s; learned evaluations of 20 episodes ~90 s each
+#   (1-2 min measured; mini ~2x) -> ~7,500 core-s; 10 MPC evaluations ~90 s and 10 random ~20 s ->
+#   ~1,100 core-s; collections ~1 min. About 13,400 core-s on 2 cores with one core per stage: ~1.9 h,
+#   plus the scheduler's and MLflow's overhead.
+# paper: Table VII and the paper presets, for a Ray cluster with GPUs: 64x64 pixels, 200,000 trajectories
+#   (Table IV: 100 % = 200k), the stacked-frame encoder (k = 4 frames, proprio with velocity), hier_k4,
+#   100,000 steps at batch 128 with AdamW lr 2e-4 (EMA 0.996 and CEM 64/4/3 over 8 steps are the
+#   defaults), CUDA with mixed precision (examples/recipes/paper_train.yaml). 200k trajectories of 100
+#   64x64 frames are ~250 GB in memory, hence the train stage's memory; not run on this project's machines.
+cpu:
+  seeds: [0, 1, 2, 3, 4]
+  base:
+    data: {trajectories: 300, shard_size: 25, episode_steps: 100, obs_mode: state}
+    model: {preset: micro}
+    train: {steps: 3000, batch_size: 64, log_every: 50, checkpoint_every: 1000, device: cpu}
+    planner: {device: cpu}
+    evaluation: {episodes: 20, media_episodes: 1}
+    resources:  # one core per stage, so two stages share this machine's two cores
+      collect: {num_cpus: 1, memory_mb: 1024}
+      train: {num_cpus: 1, memory_mb: 2048}
+      evaluate: {num_cpus: 1, memory_mb: 1024}
+paper:
+  seeds: [0, 1, 2, 3, 4]
+  base:
+    data: {trajectories: 200000, shard_size: 250, episode_steps: 100, obs_mode: pixels, image_size: 64}
+    model: {preset: hier_k4, frame_stack: 4, proprio_velocity: true}
+    train: {steps: 100000, batch_size: 128, lr: 2.0e-4, log_every: 100, checkpoint_every: 5000, device: cuda, amp: true}
+    planner: {device: cuda}
+    evaluation: {episodes: 20, media_episodes: 2}
+    resources:
+      collect: {num_cpus: 1, memory_mb: 4096}
+      train: {num_cpus: 8, num_gpus: 1, memory_mb: 300000}
+      evaluate: {num_cpus: 2, num_gpus: 0.25, memory_mb: 8192}
