@@ -28,7 +28,8 @@ def list_users(_: AdminUser, session: SessionDep, name: str | None = None) -> li
     return list(session.scalars(query))
 
 
-@router.post("/users", response_model=UserOut, status_code=status.HTTP_201_CREATED)
+@router.post("/users", response_model=UserOut, status_code=status.HTTP_201_CREATED,
+             responses={409: {"description": "a member of that name exists"}})
 def create_user(body: UserCreate, _: AdminUser, session: SessionDep) -> User:
     if session.scalar(sa.select(User.id).where(User.name == body.name)) is not None:
         raise Conflict(("body", "name"), f"a member named {body.name!r} already exists")
