@@ -114,3 +114,25 @@ def test_tokens_are_stored_hashed_and_never_shown_again(client, app, members, ca
     assert token not in caplog.text and alice.token not in caplog.text
     # one member cannot list another's tokens
     assert client.get(f"/users/{alice.id}/tokens", headers=members["bob"].headers).status_code == 403
+
+
+def test_a_member_name_taken_between_the_check_and_the_insert_is_a_409(client, members, app, monkeypatch):
+    """Two admins creating one name at once: the second insert meets the unique index, not a 500."""
+    if app.state.db.is_sqlite:
+        pytest.skip("SQLite serialises writers, so the second insert cannot land between the check and the insert")
+    from service import auth
+    from service.tables import User
+
+    create = auth.create_user
+
+    def race(session, name, is_admin=False):
+        with app.state.db.write() as other:  # the other request's insert lands first, in its own transaction
+            other.add(User(name=name))
+        return create(session, name, is_admin)
+
+    monkeypatch.setattr(auth, "create_user", race)
+    answer = client.post("/users", json={"name": "dora"}, headers=members["admin"].headers)
+    assert answer.status_code == 409 and "dora" in answer.text
+    monkeypatch.undo()
+    names = [u["name"] for u in client.get("/users", headers=members["admin"].headers).json()]
+    assert names.count("dora") == 1  # nothing half-written

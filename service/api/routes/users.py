@@ -31,10 +31,15 @@ def list_users(_: AdminUser, session: SessionDep, name: str | None = None) -> li
 @router.post("/users", response_model=UserOut, status_code=status.HTTP_201_CREATED,
              responses={409: {"description": "a member of that name exists"}})
 def create_user(body: UserCreate, _: AdminUser, session: SessionDep) -> User:
+    taken = Conflict(("body", "name"), f"a member named {body.name!r} already exists")
     if session.scalar(sa.select(User.id).where(User.name == body.name)) is not None:
-        raise Conflict(("body", "name"), f"a member named {body.name!r} already exists")
-    user = auth.create_user(session, body.name, body.is_admin)
-    session.commit()
+        raise taken
+    try:
+        user = auth.create_user(session, body.name, body.is_admin)
+        session.commit()
+    except sa.exc.IntegrityError:  # another request created that name since the check: the unique index says so
+        session.rollback()
+        raise taken from None
     return user
 
 
