@@ -14,9 +14,9 @@ always `tasks[0]`, so a Reach and a Push experiment over the same mix share one 
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, field_validator, model_serializer, model_validator
+from pydantic import AfterValidator, Field, model_serializer, model_validator
 
 from hjepa_core.configs.base import StrictModel
 from hjepa_core.configs.env import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE, EnvConfig, TaskName
@@ -40,15 +40,22 @@ def check_task_mix(tasks: tuple[str, ...] | None) -> tuple[str, ...] | None:
     return tasks
 
 
-def drop_one_task(dump: dict[str, Any]) -> dict[str, Any]:
-    """A one-task config dumps without the `tasks` key, as before the field existed, so the datasets, jobs
-    and sweeps hashed then keep their hashes."""
-    if dump.get("tasks", ()) is None:
-        del dump["tasks"]
-    return dump
+TaskMix = Annotated[tuple[TaskName, ...] | None, AfterValidator(check_task_mix)]
 
 
-class CollectSpec(StrictModel):
+class TaskMixConfig(StrictModel):
+    """A config with a `tasks: TaskMix` field. One task (None) dumps without the key, as before the field
+    existed, so the datasets, jobs and sweeps hashed then keep their hashes."""
+
+    @model_serializer(mode="wrap")
+    def _dump_without_one_task(self, handler: Any) -> dict[str, Any]:
+        dump = handler(self)
+        if dump.get("tasks", ()) is None:
+            del dump["tasks"]
+        return dump
+
+
+class CollectSpec(TaskMixConfig):
     """One trajectory collection. Trajectory i resets its env and seeds its policy with
     `seeds.trajectory_seed(data_seed, i)`; its policy is picked deterministically from `policy_mix`.
     The episode length is `env.episode_steps` (one source of truth)."""
@@ -61,12 +68,11 @@ class CollectSpec(StrictModel):
     compression_level: int = Field(
         DEFAULT_COMPRESSION_LEVEL, ge=0, le=9, description="zlib level of shard files; 0 stores uncompressed"
     )
-    tasks: tuple[TaskName, ...] | None = Field(
+    tasks: TaskMix = Field(
         None, description="a collection mixing tasks: trajectory i is collected on tasks[i % len(tasks)]; "
         "env.task must be tasks[0]. Left out: env.task alone"
     )
 
-    _check_tasks = field_validator("tasks")(classmethod(lambda cls, tasks: check_task_mix(tasks)))
 
     @model_validator(mode="after")
     def _mix_is_canonical(self) -> CollectSpec:
@@ -80,7 +86,6 @@ class CollectSpec(StrictModel):
                              f"takes {sorted(MIXED_TASK_POLICIES)}")
         return self
 
-    _dump_without_one_task = model_serializer(mode="wrap")(lambda self, handler: drop_one_task(handler(self)))
 
     @property
     def task_names(self) -> tuple[str, ...]:
@@ -111,7 +116,7 @@ class CollectSpec(StrictModel):
         return range(index * self.shard_size, min((index + 1) * self.shard_size, self.trajectories))
 
 
-class DataConfig(StrictModel):
+class DataConfig(TaskMixConfig):
     """The data part of an experiment spec.
 
     `trajectories` is the size of the whole collection; `fraction` is the share of it a run trains
@@ -127,13 +132,11 @@ class DataConfig(StrictModel):
     obs_mode: Literal["pixels", "state"] = _ENV_DEFAULTS["obs_mode"].default
     data_seed: int = Field(0, ge=0, le=MAX_DATA_SEED)
     shard_size: int = Field(DEFAULT_SHARD_SIZE, ge=1, le=MAX_TRAJECTORIES)
-    tasks: tuple[TaskName, ...] | None = Field(
+    tasks: TaskMix = Field(
         None, description="train on a collection that mixes these tasks (one world model for all of them, "
         "paper §VII-D); left out: the experiment's task alone"
     )
 
-    _check_tasks = field_validator("tasks")(classmethod(lambda cls, tasks: check_task_mix(tasks)))
-    _dump_without_one_task = model_serializer(mode="wrap")(lambda self, handler: drop_one_task(handler(self)))
 
     def collect_spec(self, task: str, **env_overrides: Any) -> CollectSpec:
         """The collection for `task` ("reach" or "push"): that task alone, or the mix `tasks` (which must

@@ -55,6 +55,19 @@ def sqlite_template(tmp_path_factory) -> str:
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
+def empty_url(request, tmp_path) -> Iterator[str]:
+    """A database without tables (migration tests): a new SQLite file, or a new PostgreSQL database dropped after."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'fresh.db'}"
+        return
+    name = create_pg_database("hjepa_test_empty")
+    try:
+        yield PG_URL.format(name=name)
+    finally:
+        drop_pg_database(name)
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
 def db_url(request, tmp_path) -> str:
     if request.param == "sqlite":
         path = tmp_path / "hjepa.db"

@@ -20,7 +20,6 @@ from service.jobs.queue import JobQueue, job_compute
 from service.jobs.run_records import record_metrics
 from service.jobs.states import JobStatus, RunStatus
 from service.tables import Job, Run, utcnow
-from tests.service.conftest import PG_URL, create_pg_database, drop_pg_database
 from tests.service.helpers import chain, make_user, plan, submit
 from tests.service.test_cli import as_alice, cli  # noqa: F401 - as_alice is a fixture
 from tests.service.test_fits import (  # noqa: F401 - fixtures
@@ -37,18 +36,6 @@ C_TRUTH = {"epsilon": 0.05, "a_C": 40.0, "alpha_C": 0.2}
 
 
 # -- migration 0003 -------------------------------------------------------------------------------
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def empty_url(request, tmp_path):
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'fresh.db'}"
-        return
-    name = create_pg_database("hjepa_test_compute")
-    try:
-        yield PG_URL.format(name=name)
-    finally:
-        drop_pg_database(name)
 
 
 def job_columns(engine) -> set[str]:

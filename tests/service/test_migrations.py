@@ -10,22 +10,9 @@ from alembic.runtime.migration import MigrationContext
 
 from service.db import autogenerate_filter, current_revision, downgrade, head_revision, make_engine, upgrade
 from service.tables import Base
-from tests.service.conftest import PG_URL, create_pg_database, drop_pg_database
 
 TABLES = {"users", "api_tokens", "sweeps", "experiment_specs", "runs", "jobs", "job_dependencies", "run_jobs", "artifacts", "metrics",
           "fits"}
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def empty_url(request, tmp_path):
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'fresh.db'}"
-        return
-    name = create_pg_database("hjepa_test_migrations")
-    try:
-        yield PG_URL.format(name=name)
-    finally:
-        drop_pg_database(name)
 
 
 def tables(url: str) -> set[str]:
