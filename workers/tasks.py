@@ -349,8 +349,10 @@ def _write_result(directory: Path, result: Mapping[str, Any]) -> None:
 def log_compute(logger: MetricLogger, stage: str, compute: Compute, flops: Mapping[str, float] | None = None,
                 step: int = 0) -> None:
     """The stage's compute into MLflow, once, at its last step: `compute/STAGE_wall_s` ... and the
-    training's FLOPs (`workers.metric_names` namespaces them)."""
-    figures = {compute_name(stage, field): getattr(compute, field) for field in COMPUTE_FIELDS}
+    training's FLOPs (`workers.metric_names` namespaces them). The figures are the ones the stage reports
+    (`Compute.to_dict`, rounded to the microsecond), so MLflow and SQL show the same number."""
+    reported = compute.to_dict()
+    figures = {compute_name(stage, field): reported[field] for field in COMPUTE_FIELDS}
     logger.log_metrics({**figures, **(flops or {})}, step)
 
 
