@@ -16,9 +16,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_page_arguments(parser)
 
 
+def _g(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3g}"
+
+
 def exponent(fit: dict[str, Any], name: str) -> str:
+    """`alpha_P=0.31 [0.2, 0.45]`; an exponent the data cannot pin has no value (`identified` false)."""
     param = fit.get("params", {}).get(name)
-    return "-" if param is None else f"{name}={param['value']:.3g} [{param['lo']:.3g}, {param['hi']:.3g}]"
+    if param is None:
+        return "-"
+    if param["value"] is None:
+        return f"{name} unidentified"
+    return f"{name}={_g(param['value'])} [{_g(param['lo'])}, {_g(param['hi'])}]"
 
 
 def table(items: list[dict]) -> str:
