@@ -37,6 +37,14 @@ class CEMConfig(StrictModel):
         1.0, gt=0, description="L2 bound on each sampled action vector (None: only the [-1, 1] box)"
     )
     warm_start: bool = Field(True, description="start each step from the previous mean shifted by one step")
+    proposal_start: bool = Field(
+        True, description="start each step's sampling mean at the model's action proposal rolled out over the "
+        "horizon, instead of the warm start (models built with an action proposal)"
+    )
+    noise_beta: float = Field(
+        0.0, ge=0, le=4, description="sampling noise with power spectrum 1/f^beta along the horizon: 0 is white "
+        "noise (the paper's CEM); around 2, iCEM's colored noise, smooth candidates that can make a detour"
+    )
 
     @field_validator("elites")
     @classmethod
@@ -65,6 +73,10 @@ class ObjectiveConfig(StrictModel):
         "stride",
         description="hierarchical: compare the lifted rollout with the sub-goal at t+K only (where the sub-goal "
         "is meant to be reached) or at every step of the horizon",
+    )
+    proposal_weight: float = Field(
+        1.0, ge=0, description="lambda_pi: weight of each candidate's squared distance from the action proposal "
+        "at its predicted states (models built with one); 0 lets the energy alone choose"
     )
     final_goal_weight: float = Field(
         1.0,

@@ -5,10 +5,12 @@ first action and calls `plan` again at the next step. Three details made CEM pla
 (DINO-WM, TD-MPC2) and are built in:
 
 - warm start: each step starts from the previous step's final mean shifted by one step (the freed last step
-  is zero), instead of from scratch;
+  is zero), instead of from scratch, unless the caller gives a start (an action proposal, TD-MPC2's way);
 - a floor on the sampling std, so the refit distribution never collapses onto a single sequence;
 - bounded actions: every sampled action is clipped to the env's box [-1, 1] and, if configured, scaled down
   to an L2 norm of at most `action_norm_bound`.
+
+Optionally the sampling noise is colored (`CEMConfig.noise_beta`, iCEM, `hjepa_core.planning.noise`).
 
 All candidates of an iteration are scored in one batched call on the planner's device.
 """
@@ -20,6 +22,7 @@ from collections.abc import Callable
 import torch
 
 from hjepa_core.configs.planner import CEMConfig
+from hjepa_core.planning.noise import colored_noise
 
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0  # the env's normalised action box
 
@@ -68,16 +71,17 @@ class CEM:
         self.mean = self._zeros()
 
     def sample(self, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
-        noise = torch.randn(
-            (self.cfg.samples, *mean.shape), generator=self.generator, device=self.device, dtype=mean.dtype
+        noise = colored_noise(
+            (self.cfg.samples, *mean.shape), self.cfg.noise_beta, self.generator, self.device, mean.dtype
         )
         return bound_actions(mean + std * noise, self.cfg.action_norm_bound)
 
     @torch.inference_mode()
-    def plan(self, score: ScoreFn) -> torch.Tensor:
-        """Return the best sequence found [H, A]; remember the (shifted) final mean for the next step."""
+    def plan(self, score: ScoreFn, start: torch.Tensor | None = None) -> torch.Tensor:
+        """Return the best sequence found [H, A]; remember the (shifted) final mean for the next step.
+        `start` [H, A] (e.g. an action proposal) replaces the warm start as the first sampling mean."""
         cfg = self.cfg
-        mean = self.mean if cfg.warm_start else self._zeros()
+        mean = start if start is not None else self.mean if cfg.warm_start else self._zeros()
         std = torch.full_like(mean, cfg.std_init)
         best, best_score = mean, -float("inf")
         for _ in range(cfg.iterations):
