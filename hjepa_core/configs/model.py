@@ -22,6 +22,9 @@ How the sizes map onto the network (see `hjepa_core.models`):
 - `inverse_dynamics` adds a small head that infers a_t from (z_t, z_{t+1}). It is not in the paper:
   without an inverse-dynamics term the planning of a peer implementation (eb_jepa) collapses, since
   nothing forces the latent to keep what the actions change (see `hjepa_core.training.objective`).
+- `action_proposal` adds the paper's "short action proposal" (§V-C), a goal-conditioned policy fitted on
+  the trained model's frozen latents (`hjepa_core.models.proposal`). Not part of the world model, and not
+  counted in P.
 """
 
 from __future__ import annotations
@@ -95,6 +98,10 @@ class ModelConfig(StrictModel):
 
     inverse_dynamics: bool = Field(
         True, description="build the inverse-dynamics head a_t ≈ h(z_t, z_{t+1}) (trained with lambda_idm)"
+    )
+    action_proposal: bool = Field(
+        True, description="fit the action proposal a_t ≈ pi(z_t, c¹) after training, cloned from the data's "
+        "actions toward hindsight goals on the frozen latents (TrainConfig.proposal); planners use it as CEM's prior"
     )
     goal_fusion: GoalFusion = Field(
         "attention", description="concat: goal token joins the sequence; attention: tokens cross-attend (§XIII-A)"

@@ -44,6 +44,21 @@ class CollapseConfig(StrictModel):
     stop: bool = Field(True, description="stop training when collapse is detected")
 
 
+class ProposalFitConfig(StrictModel):
+    """Fitting the action proposal (`hjepa_core.training.proposal`) on the trained world model's frozen
+    latents, after the last step. Not in the paper; chosen on validation seeds (docs/results.md §12)."""
+
+    steps: int = Field(3000, ge=0, le=MAX_STEPS, description="AdamW steps, at most train.steps (a short training "
+                       "gets a fit no longer than itself); 0 leaves the model without a proposal")
+    batch_size: int = Field(256, ge=1, le=MAX_BATCH_SIZE)
+    lr: float = Field(1e-3, gt=0)
+    weight_decay: float = Field(1e-4, ge=0)
+    input_noise: float = Field(
+        0.02, ge=0, description="std of the noise on the latent input: planning asks the proposal at predicted "
+        "latents, which miss the encoded ones by about the rollout error"
+    )
+
+
 class TrainConfig(StrictModel):
     """Optimisation, loss weights (Eq. 12), EMA schedule (Eq. 8), logging and checkpoints."""
 
@@ -69,6 +84,9 @@ class TrainConfig(StrictModel):
     )
     lambda_idm: float = Field(
         1.0, ge=0, description="weight of the inverse-dynamics loss (models built with inverse_dynamics)"
+    )
+    proposal: ProposalFitConfig = Field(
+        default_factory=ProposalFitConfig, description="the action proposal's fit after training (models built with one)"
     )
     lambda_var: float = Field(VICREG_VARIANCE_WEIGHT, ge=0, description="Eq. 12: weight of Eq. 10")
     lambda_cov: float = Field(VICREG_COVARIANCE_WEIGHT, ge=0, description="Eq. 12: weight of Eq. 11")

@@ -5,7 +5,9 @@
     z¹_{t+1} = g¹(z¹_t, a_t, c¹_t)              Eq. 6   `rollout` (c¹: sub-goal token + horizon token)
     z^(ℓ)_{t+K^(ℓ-1)} = g^(ℓ)(z^(ℓ)_t, g, c^(ℓ))  Eq. 7   `propose_subgoal` (c^(ℓ): horizon token)
 
-`infer_action` (the inverse-dynamics head, a training auxiliary) maps (z¹_t, z¹_{t+1}) to a_t.
+`infer_action` (the inverse-dynamics head, a training auxiliary) maps (z¹_t, z¹_{t+1}) to a_t;
+`propose_action` (the action proposal, §V-C's "short action proposal") maps (z¹_t, c¹) to a_t, and
+`proposal_rollout` rolls it out through g¹.
 
 The EMA target copies (`target_encoder`, `target_lifts`) give the prediction targets (Eq. 8, 9) and
 the goal embeddings; the optimizer never updates them (requires_grad is off) and they are left out
@@ -29,6 +31,7 @@ from torch import Tensor, nn
 from hjepa_core.configs.model import AblationConfig, ModelConfig
 from hjepa_core.models.encoders import LatentLift, ObservationEncoder, mlp
 from hjepa_core.models.predictors import LevelSpec, Predictor
+from hjepa_core.models.proposal import ActionProposal
 
 TARGET_PREFIX = "target_"  # attribute prefix of the EMA copies
 
@@ -81,12 +84,20 @@ class HJEPA(nn.Module):
             mlp(2 * dims[0], config.predictor_dim, self.action_dim) if config.inverse_dynamics else None
         )
 
+        # a_t ≈ pi(z_t, c¹), the short action proposal (CEM's prior): attached and fitted after training
+        # (hjepa_core.training.proposal), so it is not part of the world model, nor of P
+        self.action_proposal: ActionProposal | None = None
+
         self.target_encoder = copy.deepcopy(self.encoder).requires_grad_(False)
         self.target_lifts = copy.deepcopy(self.lifts).requires_grad_(False)
 
+    def _token_dim(self) -> int:
+        """Size of level 1's sub-goal token c¹: a level-2 latent, or the level-1 goal for a one-level model."""
+        return self.latent_dims[1] if self.levels >= 2 else self.latent_dims[0]
+
     def _level_specs(self) -> list[LevelSpec]:
         dims = self.latent_dims
-        subgoal_dim = dims[1] if self.levels >= 2 else dims[0]
+        subgoal_dim = self._token_dim()
         specs = [
             LevelSpec(
                 level=1,
@@ -124,8 +135,6 @@ class HJEPA(nn.Module):
     def online_parameters(self) -> list[nn.Parameter]:
         """The trainable parameters (each once, shared predictors counted once): all but the EMA copies."""
         return [p for name, p in self.named_parameters() if not name.startswith(TARGET_PREFIX)]
-
-    # ------------------------------------------------------------------ planning interface
 
     def encode(self, obs: dict[str, Tensor]) -> Tensor:
         """Online f¹ of a k-stack. obs: `pixels` uint8 [B, k, H, W, 3] (or `state` [B, k, S]) and
@@ -186,6 +195,30 @@ class HJEPA(nn.Module):
         if self.inverse_dynamics is None:
             raise ValueError("inverse_dynamics: this model was built without the inverse-dynamics head")
         return self.inverse_dynamics(torch.cat([z1, z1_next], dim=-1))
+
+    def attach_proposal(self) -> ActionProposal:
+        """Add an (untrained) action proposal head, on the model's device."""
+        device = next(self.parameters()).device
+        self.action_proposal = ActionProposal(
+            self.latent_dims[0], self._token_dim(), self.config.predictor_dim, self.action_dim
+        ).to(device)
+        return self.action_proposal
+
+    def propose_action(self, z1: Tensor, token: Tensor) -> Tensor:
+        """The action proposal: level-1 latents [..., D1] and sub-goal token c¹ [..., Dc] -> a_t [..., A]."""
+        if self.action_proposal is None:
+            raise ValueError("action_proposal: this model has no fitted action proposal")
+        return self.action_proposal(z1, token)
+
+    def proposal_rollout(self, z1: Tensor, token: Tensor, horizon: int) -> Tensor:
+        """The proposal acting in the model for `horizon` steps from z1 [N, D1] toward c¹ [N, Dc]: each
+        action proposed at the latent g¹ predicts for it (Eq. 6) -> actions [N, horizon, A]."""
+        predictor, z, actions = self.predictors[0], z1, []
+        for _ in range(horizon):
+            action = self.propose_action(z, token)
+            z = predictor.step(z, predictor.prepare(1, z.shape[0], token, action[:, None]))
+            actions.append(action)
+        return torch.stack(actions, dim=1)
 
     # ------------------------------------------------------------------ checks
 

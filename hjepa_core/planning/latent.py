@@ -7,7 +7,12 @@ evaluation, a failure seen in peer projects).
 
 The world model is anything with the planning interface of `hjepa_core.models` (`HJEPA`):
 `levels`, `strides`, `latent_dims`, `action_dim`, `frame_stack`, `encode`, `encode_goal`, `lift`,
-`rollout`, `propose_subgoal`.
+`rollout`, `propose_subgoal`, and optionally `action_proposal` / `propose_action` / `proposal_rollout`.
+
+With an action proposal (the paper's "short action proposal", `hjepa_core.models.proposal`), CEM plans
+around it: each step starts from the proposal rolled out in the model (`CEMConfig.proposal_start`), and
+each candidate pays `ObjectiveConfig.proposal_weight` times its squared distance from what the proposal
+would do at the candidate's own predicted states.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import torch
 from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.devices import resolve_device
 from hjepa_core.planning.cem import CEM
-from hjepa_core.planning.objective import planning_objective
+from hjepa_core.planning.objective import planning_objective, proposal_deviation
 from hjepa_core.planning.observations import ObservationStack
 
 RolloutScore = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -67,25 +72,44 @@ class LatentPlanner:
         self.last_subgoal = None
         self.cem.reset(seed)
 
+    @property
+    def uses_proposal(self) -> bool:
+        """Whether CEM plans around the model's action proposal (models built with one)."""
+        return getattr(self.model, "action_proposal", None) is not None
+
     @torch.inference_mode()
     def act(self, history: ObservationStack) -> np.ndarray:
-        return self.cem.plan(self.sequence_scorer(history))[0].cpu().numpy().astype(np.float32)
+        z1, token, score = self.prepare(history)
+        start = None
+        if self.uses_proposal and self.cfg.cem.proposal_start:
+            start = self.model.proposal_rollout(z1, token, self.cfg.cem.horizon)[0]
+        return self.cem.plan(score, start)[0].cpu().numpy().astype(np.float32)
 
     @torch.inference_mode()
     def sequence_scorer(self, history: ObservationStack) -> Callable[[torch.Tensor], torch.Tensor]:
         """The function CEM maximises from this history: action sequences [N, H, A] -> J [N] (Eq. 14).
         The energy-landscape probe scores its candidates with the same function."""
+        return self.prepare(history)[2]
+
+    def prepare(self, history: ObservationStack) -> tuple[torch.Tensor, torch.Tensor | None, Callable[[torch.Tensor], torch.Tensor]]:
+        """Encode the history once: (z1 [1, D1], level 1's token [1, Dc] | None, the sequence score)."""
         if self.goal_z1 is None:
             raise RuntimeError("call reset(goal, seed) before planning")
         z1 = self.model.encode(history.batch(self.device))  # [1, D1]
         token, score_fn = self.scorer(z1)
+        weight = self.cfg.objective.proposal_weight if self.uses_proposal and token is not None else 0.0
 
         def score(actions: torch.Tensor) -> torch.Tensor:
             n = actions.shape[0]
             token_n = token.expand(n, -1) if token is not None else None
-            return score_fn(self.model.rollout(z1.expand(n, -1), actions, token_n), actions)
+            latents = self.model.rollout(z1.expand(n, -1), actions, token_n)
+            j = score_fn(latents, actions)
+            if weight:
+                states = torch.cat([z1.expand(n, -1)[:, None], latents[:, :-1]], dim=1)  # z_t … z_{t+H-1}
+                j = j - weight * proposal_deviation(actions, self.model.propose_action(states, token_n[:, None]))
+            return j
 
-        return score
+        return z1, token, score
 
     def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor | None, RolloutScore]:
         """Return (conditioning token for level 1 [1, D] | None, the score of a rollout)."""

@@ -38,3 +38,9 @@ def discounted_distance(latents: torch.Tensor, goal: torch.Tensor, cfg: Objectiv
     horizon = latents.shape[1]
     weights = cfg.discount ** torch.arange(horizon, device=latents.device, dtype=latents.dtype)
     return (latent_distance(latents, goal, cfg.distance) * weights).sum(-1)
+
+
+def proposal_deviation(actions: torch.Tensor, proposed: torch.Tensor) -> torch.Tensor:
+    """The prior term beside Eq. 14: sum_tau ||a_tau - pi(z_tau, c)||^2, Eq. 14's action penalty measured
+    from the action proposal instead of from zero. actions, proposed [N, H, A] -> [N]."""
+    return (actions - proposed).pow(2).sum(-1).sum(-1)

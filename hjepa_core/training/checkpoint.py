@@ -85,11 +85,16 @@ def _as_tuples(value: Any) -> Any:
     return tuple(_as_tuples(v) for v in value) if isinstance(value, (list, tuple)) else value
 
 
+PROPOSAL_PREFIX = "action_proposal."
+
+
 def model_from_payload(payload: dict[str, Any]) -> HJEPA:
     """Rebuild the HJEPA a checkpoint describes and load its weights (online and EMA)."""
     config = ModelConfig.model_validate(payload["model_config"])
     ablations = AblationConfig.model_validate(payload["spec"]["ablations"])
     model = HJEPA(config, ablations)
+    if any(name.startswith(PROPOSAL_PREFIX) for name in payload["model"]):  # fitted after training
+        model.attach_proposal()
     model.load_state_dict(payload["model"])
     model.metadata = dict(payload["dataset"], step=payload["step"], collapsed=payload["collapsed"])
     model.task = model.metadata.get("task")

@@ -55,6 +55,7 @@ from hjepa_core.training.checkpoint import (
 from hjepa_core.training.collapse import CollapseDetector
 from hjepa_core.training.ema import ema_momentum, ema_update
 from hjepa_core.training.metrics import dimension_std, rankme, sensitivity
+from hjepa_core.training.proposal import fit_proposal
 from hjepa_core.training.objective import BatchLosses, compute_losses
 
 PIXELS, STATE, PROPRIO = "pixels", "state", "proprio"
@@ -131,6 +132,7 @@ class Trainer:
         self.spec = spec
         self.cfg = spec.train
         self.logger = logger or NullLogger()
+        self.dataset = dataset
         self.dataset_info = dataset_metadata(dataset)
         self.env_config = dataset.manifest.spec.env if dataset.manifest is not None else None  # for the probe
         self.model_config = check_dataset(spec.model, dataset)
@@ -222,6 +224,19 @@ class Trainer:
         metrics["ema_momentum"] = ema_momentum(step, self.cfg.steps, self.cfg.ema_momentum, self.cfg.ema_momentum_end)
         metrics["collapsed"] = float(self.detector.update(step, min(stds), min(ranks)))
         return metrics
+
+    def fit_proposal(self) -> dict[str, float]:
+        """Attach the action proposal and fit it on the final latents (`hjepa_core.training.proposal`),
+        logged at the last step; {} for a model built without one, with 0 fit steps, or collapsed."""
+        if not self.model_config.action_proposal or not self.cfg.proposal.steps or self.detector.collapsed:
+            return {}
+        self.model.attach_proposal()
+        # a short training (a test, a quick sweep) gets a fit no longer than itself
+        steps = min(self.cfg.proposal.steps, self.cfg.steps)
+        figures = fit_proposal(self.model, self.dataset, self.cfg.proposal, self.spec.seed, steps)
+        self.logger.log_metrics(figures, self.step_count)
+        self.last_metrics.update(figures)
+        return figures
 
     def probe(self) -> dict[str, float]:
         """The cheap energy-landscape probe of the current model (`TrainConfig.probe_states` states) for each
@@ -324,8 +339,9 @@ def train(
                 save_checkpoint(out / periodic_name(trainer.step_count), trainer.payload())
     if trainer.step_count < spec.train.steps and not trainer.detector.should_stop:
         return save_checkpoint(out / periodic_name(trainer.step_count), trainer.payload())
-    if trainer.step_count % spec.train.checkpoint_every:
-        trainer.probe()  # the final model is probed too
+    fitted = trainer.fit_proposal()
+    if trainer.step_count % spec.train.checkpoint_every or fitted:
+        trainer.probe()  # the final model is probed too (again, once its proposal is fitted)
     return save_checkpoint(out / FINAL_NAME, trainer.payload())
 
 

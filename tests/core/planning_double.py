@@ -69,3 +69,19 @@ class KinematicDouble(nn.Module):
         proposed = self.lift(here + gap * (reach / far).clamp(max=1.0), level, target=True)
         self.calls["proposed"].append(proposed.clone())
         return proposed
+
+
+class ProposalDouble(KinematicDouble):
+    """The kinematic double with a hand-made action proposal: full speed along +x or -x (by the token's sign)
+    wherever it is asked, and every call recorded, so a test can see where the planner evaluates it."""
+
+    action_proposal = True  # what the planners test for
+
+    def propose_action(self, z1, token):
+        self.calls.setdefault("proposal_states", []).append(z1.clone())
+        action = torch.zeros(*z1.shape[:-1], self.action_dim)
+        action[..., 0] = torch.sign(token[..., 0]).expand(z1.shape[:-1])
+        return action
+
+    def proposal_rollout(self, z1, token, horizon):
+        return self.propose_action(z1[:, None].expand(-1, horizon, -1), token[:, None])

@@ -233,3 +233,45 @@ def test_oracle_plans_with_the_true_simulator_and_is_labelled_an_upper_bound():
     env = make_env(REACH.model_copy(update={"episode_steps": 30}))
     log = run_episode(env, planner, seed=trajectory_seed(TUNING_DATA_SEED, 0))
     assert log.successes[-1]
+
+
+def _proposal_planner(weight, start=True):
+    from tests.core.planning_double import ProposalDouble
+
+    model = ProposalDouble(REACH, levels=2)
+    cfg = PlannerConfig(kind="flat", cem=CEMConfig(proposal_start=start),
+                        objective=ObjectiveConfig(proposal_weight=weight, action_penalty=0.0))
+    planner = make_planner(cfg, model)
+    env = make_env(REACH)
+    obs, _ = env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 1))
+    planner.reset(_goal_stack(env, model.frame_stack), seed=0)
+    history = FrameBuffer(model.frame_stack)
+    history.reset(obs)
+    return planner, model, history.stack()
+
+
+def test_a_heavy_proposal_weight_makes_cem_follow_the_proposal():
+    """Score = energy - lambda_pi * ||a - pi||^2: with lambda_pi large the plan is the proposal's +-x move,
+    whatever the energy prefers; with 0 and no proposal start, CEM plans by the energy alone."""
+    planner, model, history = _proposal_planner(weight=100.0)
+    sign = float(torch.sign(planner.token[0, 0]))
+    action = planner.act(history)
+    proposal = np.array([sign, 0.0, 0.0])
+    alone, _, _ = _proposal_planner(weight=0.0, start=False)
+    free = alone.act(history)
+    # CEM returns its best sample, not its mean: near the proposal, not on it
+    assert action[0] * sign > 0.5
+    assert np.abs(action[:3] - proposal).sum() < 0.5 * np.abs(free[:3] - proposal).sum()
+
+
+def test_the_proposal_prior_is_evaluated_at_each_candidates_predicted_states():
+    planner, model, history = _proposal_planner(weight=1.0)
+    score = planner.sequence_scorer(history)
+    actions = torch.zeros(5, planner.cfg.cem.horizon, 4)
+    actions[:, :, 1] = 1.0  # full speed along +y
+    model.calls["proposal_states"] = []
+    score(actions)
+    (states,) = model.calls["proposal_states"]
+    z1 = model.encode(history.batch())
+    expected = torch.cat([z1.expand(5, -1)[:, None], model.rollout(z1.expand(5, -1), actions, None)[:, :-1]], 1)
+    assert torch.allclose(states, expected)  # z_t, then the candidate's own predictions z_{t+1} ... z_{t+H-1}

@@ -14,7 +14,7 @@ from torch import nn
 from hjepa_core.configs.data import CollectSpec
 from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.model import AblationConfig, ModelConfig
-from hjepa_core.configs.train import CollapseConfig, TrainConfig, TrainSpec
+from hjepa_core.configs.train import CollapseConfig, ProposalFitConfig, TrainConfig, TrainSpec
 from hjepa_core.data import TrajectoryDataset, WindowSampler, collect, open_dataset
 from hjepa_core.logging import MemoryLogger
 from hjepa_core.training import (
@@ -32,6 +32,7 @@ from hjepa_core.training import (
     train,
 )
 from hjepa_core.models import HJEPA
+from hjepa_core.training.proposal import fit_proposal
 
 IMAGE = 32
 
@@ -171,7 +172,8 @@ def test_short_training_lowers_prediction_loss_without_collapse(trained):
 def test_every_checkpoint_logs_the_energy_probe_by_step(trained):
     checkpoint, logger, run_spec = trained
     probes = [(s, m) for s, m in logger.records if "probe_rank_corr_flat" in m]
-    assert [s for s, _ in probes] == [50, 100]  # checkpoint_every=50 over 100 steps
+    # checkpoint_every=50 over 100 steps, and the final model again once its action proposal is fitted
+    assert [s for s, _ in probes] == [50, 100, 100]
     for _, figures in probes:
         assert {"probe_best_improves_flat", "probe_rank_corr_hierarchical", "probe_subgoal_toward_goal_hierarchical"} <= set(figures)
         assert all(-1.0 <= v <= 1.0 for k, v in figures.items() if "corr" in k)
@@ -344,7 +346,8 @@ def test_hjepa_train_takes_shapes_from_the_dataset_and_writes_checkpoints(datase
     assert result["step"] == 3 and Path(result["checkpoint"]) == out / "final.pt"
     assert load_model(out / "final.pt").image_size == IMAGE
     lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert len(lines) == 4 and "probe_rank_corr_flat" in lines[-1]["metrics"]  # 3 steps, then the final probe
+    # 3 steps, the action proposal's fit, then the final probe
+    assert len(lines) == 5 and "proposal_loss" in lines[-2]["metrics"] and "probe_rank_corr_flat" in lines[-1]["metrics"]
 
     assert main(["train", "--dataset", str(dataset), "--out", str(tmp_path / "bad"), "--preset", "nano",
                  "--stride", "1"]) == 2
@@ -373,3 +376,39 @@ def test_a_trained_model_uses_its_actions(tmp_path):
         true_error = (model.rollout(z, actions, goal)[:, -1] - target).abs().mean()
         shuffled_error = (model.rollout(z, shuffled, goal)[:, -1] - target).abs().mean()
     assert true_error < 0.95 * shuffled_error
+
+
+def test_the_final_checkpoint_carries_a_fitted_action_proposal_and_the_periodic_ones_none(trained):
+    final, logger, run_spec = trained
+    assert run_spec.model.action_proposal
+    model = load_model(final)
+    assert model.action_proposal is not None
+    periodic = load_model(final.parent / "ckpt-0000050.pt")
+    assert periodic.action_proposal is None  # fitted after the last step only
+    assert [step for step, _ in logger.series("proposal_loss")] == [run_spec.train.steps]
+    assert "proposal_loss" in read_checkpoint(final)["metrics"]
+
+
+def test_fitting_the_proposal_leaves_the_world_model_untouched_and_learns_the_actions(dataset):
+    """Hindsight cloning on frozen latents: the world model's weights are bit-identical afterwards, and the
+    fitted proposal's error ends below that of proposing the data's mean action (which an untrained tanh head
+    does not reach; this data's random-policy trajectories keep any proposal far from exact)."""
+    data = open_dataset(dataset)
+    config = check_dataset(ModelConfig(preset="nano", image_size=IMAGE), data)
+    torch.manual_seed(0)
+    net = HJEPA(config)
+    before = {name: t.clone() for name, t in net.state_dict().items()}
+    net.attach_proposal()
+    figures = fit_proposal(net, data, ProposalFitConfig(steps=400, batch_size=128), seed=0, steps=400)
+    after = net.state_dict()
+    assert all(torch.equal(before[name], after[name]) for name in before)
+    assert figures["proposal_loss"] < 0.95 * figures["proposal_loss_mean_action"]
+    net.attach_proposal()
+    short = fit_proposal(net, data, ProposalFitConfig(steps=400, batch_size=128), seed=0, steps=5)
+    assert short["proposal_loss"] > figures["proposal_loss"]  # the fit runs the steps it is given
+
+
+def test_a_model_built_without_the_proposal_trains_without_one(dataset, tmp_path):
+    run_spec = spec(steps=4, batch=8)
+    run_spec = run_spec.model_copy(update={"model": run_spec.model.model_copy(update={"action_proposal": False})})
+    assert load_model(train(run_spec, dataset, tmp_path)).action_proposal is None
