@@ -24,7 +24,8 @@ How the sizes map onto the network (see `hjepa_core.models`):
   nothing forces the latent to keep what the actions change (see `hjepa_core.training.objective`).
 - `action_proposal` adds the paper's "short action proposal" (§V-C), a goal-conditioned policy fitted on
   the trained model's frozen latents (`hjepa_core.models.proposal`). Not part of the world model, and not
-  counted in P.
+  counted in P. By default on in state mode only: from the CPU recipe's pixel latent the cloned policy
+  reaches 10-15 % alone, and as CEM's prior it took Reach from 100 % to 30 % (validation seeds).
 """
 
 from __future__ import annotations
@@ -100,8 +101,10 @@ class ModelConfig(StrictModel):
         True, description="build the inverse-dynamics head a_t ≈ h(z_t, z_{t+1}) (trained with lambda_idm)"
     )
     action_proposal: bool = Field(
-        True, description="fit the action proposal a_t ≈ pi(z_t, c¹) after training, cloned from the data's "
-        "actions toward hindsight goals on the frozen latents (TrainConfig.proposal); planners use it as CEM's prior"
+        None, description="fit the action proposal a_t ≈ pi(z_t, c¹) after training, cloned from the data's "
+        "actions toward hindsight goals on the frozen latents (TrainConfig.proposal); planners use it as CEM's "
+        "prior. Left out: on for state observations, off for pixels, where the CPU recipe's latent is too "
+        "coarse to clone from and the prior hurts (docs/results.md §12)"
     )
     goal_fusion: GoalFusion = Field(
         "attention", description="concat: goal token joins the sequence; attention: tokens cross-attend (§XIII-A)"
@@ -136,6 +139,13 @@ class ModelConfig(StrictModel):
         if "latent_dims" not in data and isinstance(levels, int):
             sizes["latent_dims"] = tuple(sizes["latent_dims"][:levels])  # the table lists MAX_LEVELS sizes
         return {**sizes, **data}
+
+    @model_validator(mode="before")
+    @classmethod
+    def _proposal_by_observation(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("action_proposal") is None:
+            data = {**data, "action_proposal": data.get("obs_mode", cls.model_fields["obs_mode"].default) == "state"}
+        return data
 
     @model_validator(mode="after")
     def _check_shapes(self) -> ModelConfig:

@@ -55,10 +55,10 @@ def dataset(tmp_path_factory) -> Path:
     return out
 
 
-def spec(steps: int, batch: int = 32, **train_fields) -> TrainSpec:
+def spec(steps: int, batch: int = 32, action_proposal: bool = False, **train_fields) -> TrainSpec:
     train_fields.setdefault("log_every", 10)
     return TrainSpec(
-        model=ModelConfig(preset="nano", image_size=IMAGE),
+        model=ModelConfig(preset="nano", image_size=IMAGE, action_proposal=action_proposal),
         train=TrainConfig(steps=steps, batch_size=batch, **train_fields),
         seed=3,
     )
@@ -141,7 +141,7 @@ def test_a_healthy_check_resets_the_collapse_streak():
 
 @pytest.fixture(scope="module")
 def trained(dataset, tmp_path_factory) -> tuple[Path, MemoryLogger, TrainSpec]:
-    run_spec = spec(steps=100, checkpoint_every=50)
+    run_spec = spec(steps=100, checkpoint_every=50, action_proposal=True)
     logger = MemoryLogger()
     out = tmp_path_factory.mktemp("run")
     return train(run_spec, dataset, out, logger=logger), logger, run_spec
@@ -346,8 +346,9 @@ def test_hjepa_train_takes_shapes_from_the_dataset_and_writes_checkpoints(datase
     assert result["step"] == 3 and Path(result["checkpoint"]) == out / "final.pt"
     assert load_model(out / "final.pt").image_size == IMAGE
     lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    # 3 steps, the action proposal's fit, then the final probe
-    assert len(lines) == 5 and "proposal_loss" in lines[-2]["metrics"] and "probe_rank_corr_flat" in lines[-1]["metrics"]
+    # 3 steps, then the final probe (a pixel model fits no action proposal by default)
+    assert len(lines) == 4 and "probe_rank_corr_flat" in lines[-1]["metrics"]
+    assert load_model(out / "final.pt").action_proposal is None
 
     assert main(["train", "--dataset", str(dataset), "--out", str(tmp_path / "bad"), "--preset", "nano",
                  "--stride", "1"]) == 2
@@ -409,6 +410,10 @@ def test_fitting_the_proposal_leaves_the_world_model_untouched_and_learns_the_ac
 
 
 def test_a_model_built_without_the_proposal_trains_without_one(dataset, tmp_path):
-    run_spec = spec(steps=4, batch=8)
-    run_spec = run_spec.model_copy(update={"model": run_spec.model.model_copy(update={"action_proposal": False})})
-    assert load_model(train(run_spec, dataset, tmp_path)).action_proposal is None
+    assert load_model(train(spec(steps=4, batch=8), dataset, tmp_path)).action_proposal is None
+
+
+def test_the_proposal_is_on_by_default_for_state_observations_only():
+    assert ModelConfig(obs_mode="state").action_proposal and not ModelConfig(obs_mode="pixels").action_proposal
+    assert ModelConfig(obs_mode="pixels", action_proposal=True).action_proposal  # asked for, it is built
+    assert not ModelConfig(obs_mode="state", action_proposal=False).action_proposal
