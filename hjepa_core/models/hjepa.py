@@ -136,6 +136,8 @@ class HJEPA(nn.Module):
         """The trainable parameters (each once, shared predictors counted once): all but the EMA copies."""
         return [p for name, p in self.named_parameters() if not name.startswith(TARGET_PREFIX)]
 
+    # ------------------------------------------------------------------ planning interface
+
     def encode(self, obs: dict[str, Tensor]) -> Tensor:
         """Online f¹ of a k-stack. obs: `pixels` uint8 [B, k, H, W, 3] (or `state` [B, k, S]) and
         `proprio` [B, k, 7] -> z¹ [B, D1]."""

@@ -74,14 +74,14 @@ class LatentPlanner:
 
     @property
     def uses_proposal(self) -> bool:
-        """Whether CEM plans around the model's action proposal (models built with one)."""
+        """Whether CEM plans around the model's action proposal (models with a fitted one)."""
         return getattr(self.model, "action_proposal", None) is not None
 
     @torch.inference_mode()
     def act(self, history: ObservationStack) -> np.ndarray:
         z1, token, score = self.prepare(history)
         start = None
-        if self.uses_proposal and self.cfg.cem.proposal_start:
+        if self.uses_proposal and token is not None and self.cfg.cem.proposal_start:
             start = self.model.proposal_rollout(z1, token, self.cfg.cem.horizon)[0]
         return self.cem.plan(score, start)[0].cpu().numpy().astype(np.float32)
 
