@@ -1,10 +1,10 @@
 """The action proposal pi(z¹_t, c¹) -> a_t: the "short action proposal" of the paper's low-level context (§V-C).
 
-A goal-conditioned policy on the world model's latents, trained by hindsight behaviour cloning
-(`hjepa_core.training.objective`): from a training window, the action a_t that the data took at z¹_t,
-given the sub-goal token c¹ of a later observation of the same trajectory (the token g¹ gets). Its inputs
-are detached, so it reads the latent and never shapes it: the world model trains the same with or without
-it, and it can fail without harming the energy.
+A goal-conditioned policy on the world model's latents, fitted after the last training step by hindsight
+behaviour cloning on the frozen latents (`hjepa_core.training.proposal`): the action a_t that the data
+took at z¹_t, given the sub-goal token c¹ of a later observation of the same trajectory. It reads the
+latent and never shapes it: the world model is the same with or without it, and a poor proposal cannot
+harm the energy (though, as CEM's prior, it can harm the plan: docs/results.md §12).
 
 Why it exists (docs/results.md §12): on Push the latent energy cannot see why the pusher should first
 go around the block, so CEM heads straight for the goal pose and never pushes. The data's own actions
