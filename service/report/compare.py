@@ -1,6 +1,7 @@
 """The paper's tables with our runs beside them (`service.report.paper_tables` says which runs each row
 compares with): runs of one spec (one cell, its seeds) are one comparison, mean ± σ over its
-succeeded runs; a cell's runs still queued, running, failed or cancelled count in `pending`."""
+succeeded seeds (a spec and seed that several sweeps share is one experiment, counted once); a cell's
+seeds still queued, running, failed or cancelled count in `pending`."""
 
 from __future__ import annotations
 
@@ -30,8 +31,18 @@ class Cell:
         return self.runs[0]
 
     @property
+    def by_seed(self) -> list[RunFacts]:
+        """One run per seed, a succeeded one where there is one: runs of one spec and seed in several sweeps
+        (one table's cell reused by another) are one experiment, the same stage jobs, so they count once."""
+        chosen: dict[int, RunFacts] = {}
+        for run in self.runs:
+            if run.seed not in chosen or (run.succeeded and not chosen[run.seed].succeeded):
+                chosen[run.seed] = run
+        return list(chosen.values())
+
+    @property
     def done(self) -> list[RunFacts]:
-        return [r for r in self.runs if r.succeeded]
+        return [r for r in self.by_seed if r.succeeded]
 
 
 def cells_of(runs: Sequence[RunFacts]) -> list[Cell]:
@@ -91,7 +102,7 @@ def _ours(table: paper.PaperTable, column: str, cell: Cell, every: Sequence[RunF
     done = cell.done
     successes = [r.success for r in done]
     if column == paper.COLLAPSE:
-        return "; ".join(collapse_verdict(r) for r in cell.runs)
+        return "; ".join(collapse_verdict(r) for r in cell.by_seed)
     if not done:
         return "no run finished"
     if column == paper.SUCCESS:
@@ -127,7 +138,7 @@ def compare(table: paper.PaperTable, cells: Sequence[Cell], every: Sequence[RunF
         for cell in matched:
             ours = {column: _ours(table, column, cell, every) for column in ours_columns}
             rows.append(TableRow(prow.label, cell_label(cell.first.spec), prow.values, ours, provenance(cell.runs),
-                                 True, pending=len(cell.runs) - len(cell.done)))
+                                 True, pending=len(cell.by_seed) - len(cell.done)))
     percent = tuple(c for c in table.columns if c == paper.SUCCESS)
     return ComparedTable(table.number, table.title, table.section, table.columns, table.paper_only, table.ours_only,
                          percent, tuple(rows), table.notes)

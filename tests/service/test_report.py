@@ -166,9 +166,11 @@ def test_the_report_shows_the_stored_numbers_beside_the_papers(db, settings, stu
 
     # Table II: the paper's figure beside ours, mean ± σ over seeds, with what is behind it
     [hier_push] = _rows(report, "II", "Two-Level H-JEPA Planner (a model per task), Push")
-    five = PUSH_SUCCESS["hierarchical"] + FULL_SUCCESS  # one spec, in both Push sweeps
+    # one spec in both Push sweeps: seeds 0 and 1 are in both, one experiment each (the same stage jobs), so
+    # the cell counts three seeds, from the first sweep's runs, and lists all five runs behind it
+    three = PUSH_SUCCESS["hierarchical"]
     assert hier_push.paper == {paper_tables.SUCCESS: 71} and hier_push.ran and hier_push.pending == 0
-    assert hier_push.ours[paper_tables.SUCCESS] == Stat(statistics.fmean(five), statistics.stdev(five), 5)
+    assert hier_push.ours[paper_tables.SUCCESS] == Stat(statistics.fmean(three), statistics.stdev(three), 3)
     assert hier_push.provenance.seeds == (0, 1, 2) and len(hier_push.provenance.spec_hashes) == 1
     assert len(hier_push.provenance.run_ids) == 5 and "micro L2 K4 D1" in hier_push.cell
     assert set(hier_push.provenance.code_versions) == {CODE, "not recorded"}  # the ablation sweep has no MLflow runs
@@ -185,7 +187,7 @@ def test_the_report_shows_the_stored_numbers_beside_the_papers(db, settings, stu
     assert mpc_push.ours[paper_tables.CONSISTENCY] == pytest.approx(statistics.stdev(PUSH_SUCCESS["mpc"]))
     [jepa_push] = _rows(report, "I", "H-JEPA (Push)")
     hours = jepa_push.ours[paper_tables.TIME_H]  # the ablation sweep's full-model runs share those jobs
-    assert hours.n == 5 and hours.mean == pytest.approx(sum(STAGE_SECONDS.values()) / 3600)
+    assert hours.n == 3 and hours.mean == pytest.approx(sum(STAGE_SECONDS.values()) / 3600)
     # Tables III and IV: the Push hierarchical micro cell (K = 4, all the data) is one row of each; every other
     # row is the paper's alone, ours "not run"
     for number, ran in (("III", "Hierarchical K = 4"), ("IV", "100%")):
@@ -194,7 +196,7 @@ def test_the_report_shows_the_stored_numbers_beside_the_papers(db, settings, stu
         assert all(set(r.ours.values()) == {NOT_RUN} and r.provenance is None for r in table.rows if not r.ran)
     [k4] = _rows(report, "III", "Hierarchical K = 4")
     assert k4.ours[paper_tables.PARAMS_M] == pytest.approx(0.4) and k4.ours[paper_tables.LEVELS] == 2
-    assert k4.ours[paper_tables.SIGMA] == pytest.approx(statistics.stdev(five)) and k4.paper[paper_tables.SIGMA] == 0.08
+    assert k4.ours[paper_tables.SIGMA] == pytest.approx(statistics.stdev(three)) and k4.paper[paper_tables.SIGMA] == 0.08
     [all_data] = _rows(report, "IV", "100%")
     assert all_data.ours[paper_tables.TRAJECTORIES] == TRAJECTORIES and all_data.paper[paper_tables.TRAJECTORIES] == "200k"
     # Table V in the paper's order, with the collapse detector's verdict per run
