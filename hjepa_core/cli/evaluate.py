@@ -41,7 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--media-episodes", type=int, help="GIFs per seed (EvalConfig.media_episodes)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="run seeds (default: the spec's, 0)")
     parser.add_argument("--config", type=Path, help="an EvalSpec YAML/JSON file; flags override its fields")
-    parser.add_argument("--media-dir", type=Path, help="write rollout GIFs here (pixels mode)")
+    parser.add_argument("--media-dir", type=Path, help="write rollout GIFs here (in state mode the camera is "
+                        "rendered for them, never for the planner)")
     parser.add_argument("--log", type=Path, help="append per-episode and summary metrics to this JSONL file")
 
 

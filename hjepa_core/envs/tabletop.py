@@ -29,6 +29,8 @@ Episodes never terminate; they truncate after `episode_steps`. Reward is minus `
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import gymnasium as gym
@@ -194,12 +196,25 @@ class TabletopEnv(gym.Env):
         Push: block resting upright in the goal zone, gripper at `cfg.rest_ee_pos`; both with
         zero velocity and the rest gripper opening). The episode's state is left untouched."""
         if self._goal_obs is None:
-            saved = self.sim_state()
-            self._pose_goal()
-            mujoco.mj_forward(self.model, self.data)
-            self._goal_obs = self._observation()
-            self.set_sim_state(saved)
+            with self._posed_at_goal():
+                self._goal_obs = self._observation()
         return {k: v.copy() for k, v in self._goal_obs.items()}
+
+    def goal_frame(self) -> np.ndarray:
+        """The fixed camera's frame of the goal configuration, in either obs mode: for media (the rollout
+        GIF's goal panel), never for a planner. The episode's state is left untouched."""
+        with self._posed_at_goal():
+            return self._render()
+
+    @contextmanager
+    def _posed_at_goal(self) -> Iterator[None]:
+        saved = self.sim_state()
+        self._pose_goal()
+        mujoco.mj_forward(self.model, self.data)
+        try:
+            yield
+        finally:
+            self.set_sim_state(saved)
 
     def observe(self) -> dict[str, np.ndarray]:
         """The observation of the current simulator state, without stepping (diagnostics that pose the

@@ -82,6 +82,8 @@ class EpisodeLog:
     actions: list[np.ndarray] = field(default_factory=list)
     observations: list[Observation] = field(default_factory=list)  # o_0 ... o_T, when recorded
     goal: Observation | None = None  # the goal observation, when recorded
+    frames: list[np.ndarray] = field(default_factory=list)  # the camera's frame at o_0 ... o_T, for media only
+    goal_frame: np.ndarray | None = None  # the camera's frame of the goal configuration, for media only
     subgoals: list[Any] = field(default_factory=list)  # level-2 sub-goal latent per step, when the planner has one
     reads_state: bool = False
 
@@ -90,8 +92,12 @@ class EpisodeLog:
         return len(self.distances)
 
 
-def run_episode(env: Any, planner: ObservationPlanner | StatePlanner, seed: int, record: bool = False) -> EpisodeLog:
-    """Reset `env` with `seed`, run it to the end with `planner`; `record` keeps observations for media."""
+def run_episode(
+    env: Any, planner: ObservationPlanner | StatePlanner, seed: int, record: bool = False, media: bool = False
+) -> EpisodeLog:
+    """Reset `env` with `seed`, run it to the end with `planner`; `record` keeps the observations (for
+    metrics and media), `media` the camera's frames: the pixel observations, or rendered in state mode
+    outside the planner's timing and never shown to it."""
     obs, _ = env.reset(seed=seed)
     log = EpisodeLog(seed=seed, reads_state=bool(planner.reads_state))
     if isinstance(planner, StatePlanner) and planner.reads_state:
@@ -109,6 +115,9 @@ def run_episode(env: Any, planner: ObservationPlanner | StatePlanner, seed: int,
     if record:
         log.observations.append(obs)
         log.goal = env.goal_observation()
+    if media:
+        log.frames.append(camera_frame(env, obs))
+        log.goal_frame = env.goal_frame()
     done = False
     while not done:
         start = time.perf_counter()
@@ -124,5 +133,12 @@ def run_episode(env: Any, planner: ObservationPlanner | StatePlanner, seed: int,
         if record:
             log.observations.append(obs)
             log.subgoals.append(None if subgoal is None else subgoal.detach().cpu().numpy().reshape(-1))
+        if media:
+            log.frames.append(camera_frame(env, obs))
         done = bool(terminated or truncated)
     return log
+
+
+def camera_frame(env: Any, obs: Observation) -> np.ndarray:
+    """The frame a GIF shows for `obs`: its pixels, or in state mode the camera's render of the same state."""
+    return obs["pixels"] if "pixels" in obs else env.render()

@@ -84,7 +84,7 @@ def goal_conditioned_first_actions(
 @torch.inference_mode()
 def subgoal_views(model: Any, log: EpisodeLog) -> list[np.ndarray] | None:
     """Per frame, the episode frame (or goal image) nearest to the level-2 sub-goal planned there."""
-    if not log.subgoals or log.subgoals[0] is None or "pixels" not in log.observations[0]:
+    if not log.subgoals or log.subgoals[0] is None or not log.frames:
         return None
     device = model_device(model)
     buffer = FrameBuffer(model.frame_stack)
@@ -98,7 +98,7 @@ def subgoal_views(model: Any, log: EpisodeLog) -> list[np.ndarray] | None:
         chunk = stacks[i : i + ENCODE_CHUNK]
         batch = {key: torch.cat([s.batch(device)[key] for s in chunk]) for key in chunk[0].arrays}
         bank.append(model.lift(model.encode_goal(batch), 2, target=True).cpu().numpy())
-    images = [obs["pixels"] for obs in log.observations] + [log.goal["pixels"]]
+    images = [*log.frames, log.goal_frame]
     queries = np.stack(log.subgoals + [log.subgoals[-1]])  # the last frame shows the last step's sub-goal
     return [images[i] for i in nearest_frames(queries, np.concatenate(bank))]
 
@@ -157,7 +157,7 @@ def _evaluate_model(spec: EvalSpec, model: Any | None, logger: MetricLogger | No
     if model is not None and cfg.probe.states:
         result.update(probe_model(model, spec.planner, spec.env, cfg.probe))
     logger.log_metrics({k: float(v) for k, v in result.items()}, step=cfg.episodes)
-    if media_dir is not None and spec.env.obs_mode == "pixels":
+    if media_dir is not None:
         write_media(logs[: cfg.media_episodes], model, Path(media_dir), spec, logger)
 
     result.update(planner=spec.planner.kind, task=spec.env.task, seed=spec.seed, episode_seeds=[log.seed for log in logs])
@@ -176,7 +176,8 @@ def run_episodes(spec: EvalSpec, planner: Any, logger: MetricLogger, record: Any
     logs = []
     try:
         for i in range(spec.evaluation.episodes):
-            log = run_episode(env, planner, evaluation_seed(spec.seed, i), record=record(i))
+            log = run_episode(env, planner, evaluation_seed(spec.seed, i), record=record(i),
+                              media=i < spec.evaluation.media_episodes)
             logs.append(log)
             final, ever = episode_success(log, spec.evaluation.success_threshold_m)
             logger.log_metrics(
@@ -195,8 +196,8 @@ def write_media(logs: Sequence[EpisodeLog], model: Any | None, media_dir: Path, 
     for i, log in enumerate(logs):
         path = write_rollout_gif(
             media_dir / f"episode_{i:03d}_seed_{log.seed}.gif",
-            [obs["pixels"] for obs in log.observations],
-            log.goal["pixels"],
+            log.frames,
+            log.goal_frame,
             subgoal_views(model, log) if model is not None else None,
             fps=cfg.media_fps,
             scale=cfg.media_scale,

@@ -38,7 +38,8 @@ def rollouts(runs: Sequence[RunFacts], artifact_dir: Path | None) -> list[Rollou
                 directory = local_path(run.evaluation_uri, artifact_dir) if run.evaluation_uri else None
                 gifs = sorted((directory / MEDIA_DIR).glob("*.gif")) if directory and directory.is_dir() else []
                 if not gifs:
-                    note = ("no rollout GIF was recorded (state observations, or evaluation.media_episodes 0)"
+                    note = ("no rollout GIF in its evaluation artifact (evaluation.media_episodes 0, or a state-mode "
+                            "evaluation made before state-mode media)"
                             if run.evaluation_uri is None or directory is not None else
                             f"the evaluation artifact lies outside this server's artifact root ({run.evaluation_uri})")
                     continue

@@ -210,6 +210,15 @@ def test_goal_observation_shows_the_goal_and_leaves_the_episode_alone(task):
         np.testing.assert_allclose(goal_state[STATE_LAYOUT["block_quat"]], start_quat, rtol=1e-6)
     assert state_env._renderer is None  # nothing was rendered in state mode
 
+    # The goal's camera frame, for media: the goal observation's pixels, in either obs mode
+    np.testing.assert_array_equal(env.goal_frame(), goal["pixels"])
+    pixel_twin = make_env(cfg)
+    pixel_twin.reset(seed=11)
+    posed = state_env.sim_state()
+    np.testing.assert_array_equal(state_env.goal_frame(), pixel_twin.goal_observation()["pixels"])
+    for key, value in state_env.sim_state().items():  # rendering the goal left the episode where it was
+        np.testing.assert_array_equal(value, posed[key])
+
 
 def test_sim_state_round_trip_reproduces_the_rollout():
     cfg = EnvConfig(task="push", image_size=SMALL)

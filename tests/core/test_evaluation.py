@@ -248,6 +248,25 @@ def test_evaluate_a_learned_planner_with_media_and_held_out_prediction_error(tmp
     assert frames.shape[1:3] == (LABEL_PX + 32 * scale, scale * (3 * 32 + 2 * 2))  # frame | goal | sub-goal view
 
 
+def test_state_mode_media_render_the_camera_without_changing_the_episodes(tmp_path):
+    """In state mode the GIF's frames are the camera's renders of the states the planner saw as vectors."""
+    env = REACH.model_copy(update={"image_size": 32, "episode_steps": 12})
+    model = KinematicDouble(env, levels=2)
+    spec = EvalSpec(env=env, planner=PlannerConfig(kind="hierarchical"),
+                    evaluation=EvalConfig(episodes=2, media_episodes=1, diversity_goals=0, prediction_windows=0))
+    logger = MemoryLogger()
+    with_media = evaluate_model(spec, model, logger, media_dir=tmp_path)
+    without = evaluate_model(spec, model)
+    timing = {"plan_ms_per_action"}
+    assert {k: v for k, v in with_media.items() if k not in timing} == {k: v for k, v in without.items() if k not in timing}
+    gifs = sorted(tmp_path.glob("*.gif"))
+    assert len(gifs) == 1 and logger.artifacts[0][0] == gifs[0]
+    frames = iio.imread(gifs[0])
+    scale = MIN_PANEL_PX // 32
+    assert frames.shape[:3] == (13, LABEL_PX + 32 * scale, scale * (3 * 32 + 2 * 2))  # frame | goal | sub-goal view
+    assert frames[0].std() > 0 and not np.array_equal(frames[0], frames[-1])  # a rendered scene that moves
+
+
 def test_checkpoints_that_do_not_fit_the_env_name_the_field():
     spec = EvalSpec(env=REACH)
     other_task = KinematicDouble(REACH)
