@@ -41,7 +41,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "artifacts": ("service.cli.artifacts", "list a run's artifacts and download their files"),
     "cancel": ("service.cli.cancel", "cancel a sweep, a run or a job"),
     "retry": ("service.cli.retry", "re-queue the failed runs of a sweep (or one run)"),
-    "token": ("service.cli.token", "create, list or revoke API tokens (bootstraps the first admin)"),
+    "token": ("service.cli.token", "create, list or revoke API tokens (bootstraps the first admin); members' MLflow accounts"),
 }
 
 

@@ -1,4 +1,4 @@
-"""`hjepa token create|list|revoke`: API tokens of members.
+"""`hjepa token create|list|revoke|mlflow`: API tokens of members, and their MLflow accounts.
 
 Bootstrap: on a fresh deployment no admin exists yet, so
 
@@ -11,13 +11,20 @@ anyone (`--admin` makes the new member an admin); a member creates tokens for th
 
 The token is printed once, alone on stdout (`export HJEPA_TOKEN=$(hjepa token create ...)`);
 the service keeps only its SHA-256 hash.
+
+`hjepa token mlflow NAME` (an admin) gives the member NAME a read-only account of the same name on the
+MLflow basic-auth app, or resets its password, and prints the password once, alone on stdout. It logs
+in to MLflow as the service's account (HJEPA_MLFLOW_TRACKING_URI, _USERNAME, _PASSWORD) and asks the
+API first that NAME is a member (service.mlflow_accounts).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
+from hjepa_core.cli.flags import add_json_flag
 from service.client import ApiError, Client
 from service.db import display_url
 from service.settings import Settings
@@ -34,9 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     create.add_argument("--label", default="", help="what the token is for, e.g. laptop")
     listing = actions.add_parser("list", help="list a member's tokens (never the tokens themselves)")
     listing.add_argument("name", help="the member's name")
+    add_json_flag(listing)
     revoke = actions.add_parser("revoke", help="revoke a token by id")
     revoke.add_argument("token_id", type=int)
-    for sub in (create, listing, revoke):
+    mlflow = actions.add_parser("mlflow", help="create a member's read-only MLflow account, or reset its password")
+    mlflow.add_argument("name", help="the member's name (the account gets the same)")
+    for sub in (create, listing, revoke, mlflow):
         sub.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
 
 
@@ -92,13 +102,36 @@ def run(args: argparse.Namespace, client: Client | None = None, settings: Settin
             user_id = _user_id(client, args.name, create_as_admin=args.admin)
             print(client.create_token(user_id, args.label)["token"])
         elif args.action == "list":
-            for token in client.tokens(_user_id(client, args.name)):
-                state = f"revoked {token['revoked_at']}" if token["revoked_at"] else "active"
-                print(f"{token['id']:>5}  {token['label'] or '-':<20} created {token['created_at']}  {state}")
-        else:
+            tokens = client.tokens(_user_id(client, args.name))
+            if args.json:
+                print(json.dumps(tokens, sort_keys=True))
+            else:
+                for token in tokens:
+                    state = f"revoked {token['revoked_at']}" if token["revoked_at"] else "active"
+                    print(f"{token['id']:>5}  {token['label'] or '-':<20} created {token['created_at']}  {state}")
+        elif args.action == "revoke":
             client.revoke_token(args.token_id)
             print(f"revoked token {args.token_id}", file=sys.stderr)
+        else:
+            return mlflow_account(client, settings, args.name)
     except ApiError as error:
         print(f"hjepa token: {error}", file=sys.stderr)
         return 1
+    return 0
+
+
+def mlflow_account(client: Client, settings: Settings, name: str) -> int:
+    from service.mlflow_accounts import AccountError, member_account
+
+    if not client.users(name=name):  # an admin's call: a member gets 403
+        raise ApiError(404, f"no member named {name!r}: `hjepa token create {name}` makes one")
+    try:
+        password, created = member_account(settings, name)
+    except AccountError as error:
+        print(f"hjepa token mlflow: {error}", file=sys.stderr)
+        return 1
+    done = "created MLflow account" if created else "reset the password of MLflow account"
+    print(f"{done} {name!r} (reads every sweep, changes none): log in at {settings.mlflow_tracking_uri}",
+          file=sys.stderr)
+    print(password)
     return 0
