@@ -3,7 +3,16 @@ and where it sits in a YAML spec, so that `--help` speaks to the user and stays 
 
 from __future__ import annotations
 
+import argparse
+
 from pydantic import BaseModel
+
+JSON_HELP = "print one JSON document on one line, the only thing on stdout (for scripts); messages go to stderr"
+
+
+def add_json_flag(parser: argparse.ArgumentParser) -> None:
+    """`--json`, meaning the same on every command that has it (JSON_HELP)."""
+    parser.add_argument("--json", action="store_true", help=JSON_HELP)
 
 
 def field_help(config: type[BaseModel], name: str, spec_path: str | None = None) -> str:

@@ -17,6 +17,7 @@ import sys
 
 from pydantic import ValidationError
 
+from hjepa_core.cli.flags import add_json_flag
 from hjepa_core.configs.model import DEFAULT_PRESET, ModelConfig
 from hjepa_core.configs.presets import PRESETS
 from hjepa_core.envs.tabletop import STATE_DIM
@@ -24,7 +25,7 @@ from hjepa_core.models import parameter_count
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="print only the JSON line")
+    add_json_flag(parser)
     parser.add_argument("--obs-mode", choices=["pixels", "state"], default="pixels", help="count P for this input")
     parser.add_argument("--image-size", type=int, default=ModelConfig.model_fields["image_size"].default,
                         help="pixels: the square frame side P is counted for")

@@ -8,6 +8,7 @@ import json
 import pkgutil
 
 import benchmarks
+from hjepa_core.cli.flags import add_json_flag
 
 
 def _names() -> list[str]:
@@ -19,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for name in _names():
         mod = importlib.import_module(f"benchmarks.{name}")
         p = sub.add_parser(name, help=(mod.__doc__ or name).strip().splitlines()[0])
-        p.add_argument("--json", action="store_true", help="print only the JSON result line")
+        add_json_flag(p)
         mod.add_arguments(p)
         p.set_defaults(_bench=mod.run)
 

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
+from hjepa_core.cli.flags import add_json_flag
 from service.client import ApiError, Client
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("kind", choices=["sweep", "run", "job"])
     parser.add_argument("id", type=int)
+    add_json_flag(parser)
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
 
 
@@ -21,5 +24,5 @@ def run(args: argparse.Namespace, client: Client | None = None) -> int:
     except ApiError as error:
         print(f"hjepa cancel: {error}", file=sys.stderr)
         return 1
-    print(f"cancelled {outcome['runs']} runs and {outcome['jobs']} jobs")
+    print(json.dumps(outcome, sort_keys=True) if args.json else f"cancelled {outcome['runs']} runs and {outcome['jobs']} jobs")
     return 0

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hjepa_core.cli.fit import fit_csv, format_fit_dict, usage
+from hjepa_core.cli.flags import add_json_flag
 from hjepa_core.configs.scaling import OBJECTIVES, ScalingFitConfig
 from hjepa_core.scaling import TARGET_TRANSFORMS
 
@@ -65,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "huber-log: Chinchilla's Approach 3 (Huber loss on log-residuals), for a loss")
     parser.add_argument("--no-loo", action="store_true", help="skip the leave-one-out refits")
     parser.add_argument("--plot", type=Path, help="also write the per-factor plot to this PNG file")
-    parser.add_argument("--json", action="store_true", help="print one JSON object (the last line)")
+    add_json_flag(parser)
     parser.add_argument("--api-url", help="a sweep: default HJEPA_API_URL or http://127.0.0.1:8000")
     parser.add_argument("--no-wait", action="store_true",
                         help="through the API: queue the fit and print its id and status URL, without waiting")

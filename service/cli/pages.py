@@ -8,13 +8,14 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from hjepa_core.cli.flags import add_json_flag
 from service.client import ApiError
 
 
 def add_page_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limit", type=int, default=50, help="at most this many rows")
     parser.add_argument("--offset", type=int, default=0, help="skip this many rows first")
-    parser.add_argument("--json", action="store_true", help="print the page as JSON")
+    add_json_flag(parser)
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
 
 

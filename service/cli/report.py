@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import argparse
 import io
+import json
 import sys
 import zipfile
 from pathlib import Path
 
+from hjepa_core.cli.flags import add_json_flag
 from service.client import ApiError, Client
 from service.report.publish import write_files
 
@@ -27,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write report.html, report.md and report-files/ here")
     parser.add_argument("--no-mlflow", action="store_true", help="do not log the report to the sweeps' MLflow "
                                                                  "experiments")
+    add_json_flag(parser)
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
 
 
@@ -39,10 +42,15 @@ def run(args: argparse.Namespace, client: Client | None = None) -> int:
     except (ApiError, ValueError, zipfile.BadZipFile) as error:
         print(f"hjepa report: {error}", file=sys.stderr)
         return 1
-    for path in written:
-        if path.parent == args.out.resolve():
-            print(path)
-    images = len(written) - sum(1 for p in written if p.parent == args.out.resolve())
+    pages = [path for path in written if path.parent == args.out.resolve()]
+    images = len(written) - len(pages)
+    if args.json:
+        print(json.dumps({"pages": [str(p) for p in pages], "images": images, "files": [str(p) for p in written],
+                          "report_key": response.headers.get("X-Report-Key"),
+                          "mlflow": response.headers.get("X-Report-MLflow", "unknown")}, sort_keys=True))
+        return 0
+    for path in pages:
+        print(path)
     print(f"{images} image(s) under {args.out / 'report-files'}; report key {response.headers.get('X-Report-Key')}; "
           f"MLflow: {response.headers.get('X-Report-MLflow', 'unknown')}")
     return 0

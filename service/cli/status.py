@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 
+from hjepa_core.cli.flags import add_json_flag
 from hjepa_core.configs.stages import STAGES
 from service.client import ApiError, Client
 from service.jobs.states import RUN_FINAL
@@ -43,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--watch", type=float, nargs="?", const=DEFAULT_WATCH_SECONDS, metavar="SECONDS",
         help=f"refresh every SECONDS (default {DEFAULT_WATCH_SECONDS:g}) until every run ends",
     )
+    add_json_flag(parser)  # with --watch: the sweep once every run has ended
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
 
 
@@ -51,11 +54,16 @@ def run(args: argparse.Namespace, client: Client | None = None) -> int:
     try:
         while True:
             sweep = client.sweep(args.sweep)
-            print(render(sweep), flush=True)
-            if not args.watch or set(sweep["runs"]) <= RUN_FINAL:
+            ended = not args.watch or set(sweep["runs"]) <= RUN_FINAL
+            if args.json and ended:
+                print(json.dumps(sweep, sort_keys=True))
+            elif not args.json:
+                print(render(sweep), flush=True)
+            if ended:
                 return 0
             time.sleep(args.watch)
-            print()
+            if not args.json:
+                print()
     except ApiError as error:
         print(f"hjepa status: {error}", file=sys.stderr)
         return 1

@@ -14,8 +14,10 @@ Then `hjepa report ID [ID ...] --out DIR` fills the paper's tables from the prin
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
+from hjepa_core.cli.flags import add_json_flag
 from service.client import ApiError, Client
 from service.studies import SCALES, STUDIES, distinct_jobs, load_study
 
@@ -25,6 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scale", choices=SCALES, required=True,
                         help="cpu: about 2 h on a 2-core machine; paper: Table VII settings for a GPU cluster")
     parser.add_argument("--dry-run", action="store_true", help="print the sweeps and the distinct jobs; submit nothing")
+    add_json_flag(parser)
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
 
 
@@ -33,25 +36,33 @@ def run(args: argparse.Namespace, client: Client | None = None) -> int:
     tag = sweeps[0].spec.study if sweeps else args.study
     jobs = distinct_jobs(sweeps)
     runs = sum(s.spec.size for s in sweeps)
-    print(f"study {args.study} at scale {args.scale} (tag {tag}): {len(sweeps)} sweeps, {runs} runs")
+    say = (lambda text: None) if args.json else print  # --json: one document at the end, nothing else on stdout
+    say(f"study {args.study} at scale {args.scale} (tag {tag}): {len(sweeps)} sweeps, {runs} runs")
     for sweep in sweeps:
         grid = ", ".join(f"{path} {values}" for path, values in sweep.spec.grid.items()) or "no grid"
-        print(f"  Table {sweep.table:<3} {sweep.spec.name}: {sweep.spec.size} runs ({grid}; seeds {sweep.spec.seeds})")
-    print("distinct jobs (shared work counted once): "
-          + ", ".join(f"{jobs.get(stage, 0)} {stage}" for stage in ("collect", "train", "evaluate")))
+        say(f"  Table {sweep.table:<3} {sweep.spec.name}: {sweep.spec.size} runs ({grid}; seeds {sweep.spec.seeds})")
+    say("distinct jobs (shared work counted once): "
+        + ", ".join(f"{jobs.get(stage, 0)} {stage}" for stage in ("collect", "train", "evaluate")))
+    document = {"study": args.study, "scale": args.scale, "tag": tag, "runs": runs, "distinct_jobs": jobs,
+                "sweeps": [{"table": s.table, "name": s.spec.name, "runs": s.spec.size} for s in sweeps]}
     if args.dry_run:
+        if args.json:
+            print(json.dumps(document, sort_keys=True))
         return 0
     client = client or Client.from_settings(api_url=args.api_url)
     ids = []
-    for sweep in sweeps:
+    for sweep, shown in zip(sweeps, document["sweeps"]):
         try:
             created = client.submit_sweep(sweep.text, "json", idempotency_key=sweep.idempotency_key())
         except ApiError as error:
             print(f"hjepa study: {sweep.spec.name}: {error}", file=sys.stderr)
             return 1
         ids.append(created["sweep_id"])
+        shown.update({key: created[key] for key in ("sweep_id", "replayed", "jobs_created", "jobs_reused")})
         note = " (already submitted: shown again)" if created["replayed"] else (
             f", {created['jobs_created']} new jobs, {created['jobs_reused']} shared with earlier work")
-        print(f"sweep {created['sweep_id']} {sweep.spec.name}: {created['runs']} runs{note}")
-    print(f"then: hjepa report {' '.join(map(str, ids))} --out paper-report")
+        say(f"sweep {created['sweep_id']} {sweep.spec.name}: {created['runs']} runs{note}")
+    say(f"then: hjepa report {' '.join(map(str, ids))} --out paper-report")
+    if args.json:
+        print(json.dumps(document, sort_keys=True))
     return 0

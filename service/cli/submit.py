@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from hjepa_core.cli.flags import add_json_flag
 from service.client import ApiError, Client
 
 
@@ -14,7 +15,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", type=Path, help="the SweepSpec file (.yaml, .yml or .json)")
     parser.add_argument("--idempotency-key", help="resubmitting with the same key returns the same sweep")
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
-    parser.add_argument("--json", action="store_true", help="print the API's answer as JSON")
+    add_json_flag(parser)
 
 
 def run(args: argparse.Namespace, client: Client | None = None) -> int:

@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from hjepa_core.cli.flags import add_json_flag
 from hjepa_core.scaling.suggest import RANKS
 from service.client import ApiError, Client
 
@@ -31,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="gain: the most shrinkage; gain_per_cpu_second: the most per CPU-second")
     parser.add_argument("--out", type=Path, metavar="DIR",
                         help=f"write each cell's sweep document to DIR/{DOCUMENT.format(rank='N')}")
-    parser.add_argument("--json", action="store_true", help="print the API's answer as JSON")
+    add_json_flag(parser)
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
 
 
