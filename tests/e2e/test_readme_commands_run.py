@@ -33,8 +33,8 @@ silently.
   (`test_hjepa_serve_answers`), stopped (SIGTERM) at the module's end.
 - run, in the default suite (~2 min with the server's start and the seed):
     hjepa models --json
-    hjepa fit --csv runs.csv --target success --transform 1-x --factors P,D,L --json
-        (runs.csv: a simulated Eq. 15 table of 60 runs with those columns, written first)
+    hjepa fit --csv my_runs.csv --target success --transform 1-x --factors P,D,L --json
+        (my_runs.csv: a simulated Eq. 15 table of 60 runs with those columns, written first)
     hjepa fit --csv tests/data/chinchilla_approach3.csv --target loss --factors N,D --objective huber-log
     hjepa token create --admin alice
     hjepa submit examples/demo_sweep.yaml          (then cancelled through the API: 18 demo runs)
@@ -45,7 +45,8 @@ silently.
     hjepa artifacts --download ARTIFACT --out DIR
     hjepa runs --sweep SWEEP --metric 'success_rate>=0.5'
     hjepa runs --sweep SWEEP --csv --columns params,trajectories,model.levels,success_rate > runs.csv
-        (and that runs.csv fitted by `hjepa fit --csv` under its own column names)
+    hjepa fit --csv runs.csv --target success_rate --transform 1-x --factors params,trajectories,model.levels --json
+        (the table the line before wrote, fitted offline under its own column names)
     hjepa cancel sweep SWEEP                        (the finished sweep: 0 runs change)
     hjepa retry sweep SWEEP                         (nothing failed: 0 jobs re-queued)
     hjepa fit SWEEP --json
@@ -239,11 +240,11 @@ def _run(live: Live, line: str) -> Result:
 
 # -- what each line must print --------------------------------------------------------------------
 def write_simulated_runs(live: Live) -> None:
-    """runs.csv for `hjepa fit --csv runs.csv --target success ... --factors P,D,L`: 60 runs of Eq. 15."""
+    """my_runs.csv for `hjepa fit --csv my_runs.csv --target success ... --factors P,D,L`: 60 runs of Eq. 15."""
     from hjepa_core.scaling.synthetic import EQ15_EXAMPLE, simulate_runs
 
     table = simulate_runs(EQ15_EXAMPLE, 60, 200, np.random.default_rng(0))
-    with open(live.workdir / "runs.csv", "w", newline="") as fh:
+    with open(live.workdir / "my_runs.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["run", *table])
         writer.writerows([f"run-{i}", *(table[c][i] for c in table)] for i in range(60))
@@ -338,13 +339,12 @@ def runs_csv(result: Result, live: Live) -> None:
     rows = list(csv.DictReader(io.StringIO((live.workdir / "runs.csv").read_text())))
     assert list(rows[0]) == ["params", "trajectories", "model.levels", "success_rate"] and len(rows) == 8
     assert {r["model.levels"] for r in rows} == {"1", "2"} and all(r["success_rate"] for r in rows)
-    # the table is what `hjepa fit --csv` reads (under the column names it has)
-    chained = ["fit", "--csv", "runs.csv", "--target", "success_rate", "--transform", "1-x",
-               "--factors", "params,trajectories,model.levels", "--bootstrap", "20", "--no-loo", "--json"]
-    out = io.StringIO()
-    with contextlib.chdir(live.workdir), contextlib.redirect_stdout(out):
-        assert main(chained) == 0
-    assert json.loads(out.getvalue().splitlines()[-1])["n_points"] == 8
+
+
+def fit_of_runs_csv(result: Result, live: Live) -> None:
+    """The README's runs table, fitted by `hjepa fit --csv` as written: one point per run, an exponent per column."""
+    out = result.json()
+    assert out["n_points"] == 8 and len([name for name in out["params"] if name.startswith("alpha_")]) == 3, out
 
 
 def no_change(pattern: str) -> Callable[[Result, Live], None]:
@@ -433,6 +433,7 @@ class Case:
 
 SERVE = "hjepa serve"  # the module's service itself (test_hjepa_serve_answers)
 FIT_SWEEP = "hjepa fit SWEEP --json"
+RUNS_CSV = "hjepa runs --sweep SWEEP --csv --columns params,trajectories,model.levels,success_rate > runs.csv"
 SUGGEST = "hjepa suggest SWEEP --n 3 --out DIR"
 CASES: dict[str, Case] = {
     "hjepa collect --task reach --out data/reach": Case(collected, slow=True, service=False),
@@ -443,7 +444,7 @@ CASES: dict[str, Case] = {
         evaluated, slow=True, service=False, after=("hjepa train --dataset data/reach --out runs/reach",)),
     "hjepa evaluate --planner mpc --task push --episodes 20 --seeds 0 1 2 3 4": Case(
         evaluated, slow=True, service=False),
-    "hjepa fit --csv runs.csv --target success --transform 1-x --factors P,D,L --json": Case(
+    "hjepa fit --csv my_runs.csv --target success --transform 1-x --factors P,D,L --json": Case(
         fit_csv_keys, service=False, setup=write_simulated_runs),
     "hjepa fit --csv tests/data/chinchilla_approach3.csv --target loss --factors N,D --objective huber-log": Case(
         chinchilla, service=False),
@@ -455,8 +456,9 @@ CASES: dict[str, Case] = {
     "hjepa artifacts RUN": Case(artifacts_listed),
     "hjepa artifacts --download ARTIFACT --out DIR": Case(downloaded),
     "hjepa runs --sweep SWEEP --metric 'success_rate>=0.5'": Case(runs_over_threshold),
-    "hjepa runs --sweep SWEEP --csv --columns params,trajectories,model.levels,success_rate > runs.csv": Case(
-        runs_csv),
+    RUNS_CSV: Case(runs_csv),
+    "hjepa fit --csv runs.csv --target success_rate --transform 1-x --factors params,trajectories,model.levels --json":
+        Case(fit_of_runs_csv, after=(RUNS_CSV,)),
     "hjepa cancel sweep SWEEP": Case(no_change(r"cancelled 0 runs and 0 jobs\n")),
     "hjepa retry sweep SWEEP": Case(no_change(r"re-queued 0 jobs of 0 runs\n")),
     FIT_SWEEP: Case(fit_sweep_json),
