@@ -8,11 +8,14 @@
 # with no flags, which trains for minutes, not seconds), 120 trajectories of 40 steps, 300 training
 # steps, 8 evaluation episodes. At this size success rises with the model size and the data, which is
 # what the scaling fit needs; the README's results table holds the full recipe's figures.
+# No action proposal (ModelConfig.action_proposal, on by default in state mode): its fit gets only the
+# training's 300 steps here, and with it the demo measured 605 s, mini's hierarchical runs at 44-69 %
+# and no effect of L; without it 449 s, mini at 94-100 % and effect_L 0.10 (2026-12-22, results log §5).
 name: demo-reach-levels2
 base:
   task: reach
   data: {trajectories: 120, shard_size: 30, episode_steps: 40, obs_mode: state}
-  model: {preset: micro, levels: 2}
+  model: {preset: micro, levels: 2, action_proposal: false}
   train: {steps: 300, batch_size: 64, log_every: 10, checkpoint_every: 100, device: cpu}
   planner: {kind: hierarchical, device: cpu}
   evaluation: {episodes: 8, media_episodes: 0, diversity_goals: 0, prediction_windows: 32}

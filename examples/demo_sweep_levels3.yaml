@@ -6,7 +6,7 @@ name: demo-reach-levels3
 base:
   task: reach
   data: {trajectories: 120, shard_size: 30, episode_steps: 40, obs_mode: state}
-  model: {preset: micro, levels: 3}
+  model: {preset: micro, levels: 3, action_proposal: false}  # see demo_sweep.yaml
   train: {steps: 300, batch_size: 64, log_every: 10, checkpoint_every: 100, device: cpu}
   planner: {kind: hierarchical, device: cpu}
   evaluation: {episodes: 8, media_episodes: 0, diversity_goals: 0, prediction_windows: 32}
