@@ -9,15 +9,17 @@
 #
 # cpu: this 2-core machine, about 2 hours for the whole set: 135 runs in 7 sweeps, 172 distinct jobs
 #   (2 collections, 70 trainings, 100 evaluations; `hjepa study paper --scale cpu --dry-run` lists them).
-#   The CPU recipe (the commands' defaults: 300 trajectories of 100 steps, `micro` with the per-frame
-#   latent, 3,000 steps at batch 64, 20 evaluation episodes) in STATE mode, which the tables allow (they
-#   compare planners, sizes, data and ablations, not the encoder): a pixel training costs 9-10 min on one
-#   core, a state one about a tenth. 5 seeds everywhere (the paper reports σ in Tables I, III and IV).
-#   Estimate from measured stage times (not a measured run of the set): trainings ~60 s each (3,000
-#   state steps; mini ~3x, nano ~0.5x) -> ~4,700 core-s; learned evaluations of 20 episodes ~90 s each
-#   (1-2 min measured; mini ~2x) -> ~7,500 core-s; 10 MPC evaluations ~90 s and 10 random ~20 s ->
-#   ~1,100 core-s; collections ~1 min. About 13,400 core-s on 2 cores with one core per stage: ~1.9 h,
-#   plus the scheduler's and MLflow's overhead.
+#   STATE mode, which the tables allow (they compare planners, sizes, data and ablations, not the
+#   encoder): a pixel training costs 9-10 min on one core, a state one about 2 min. The data is the
+#   state-mode Push recipe's (examples/recipes/push_state_collect.yaml): 1,000 trajectories of the
+#   scripted expert, from which the action proposal learns the approach around the block (flat 95 %,
+#   hierarchical 92 % on the README's evaluation seeds). The commands' default mix (300 trajectories,
+#   30 % random) was not measured with the proposal; its 180 scripted trajectories gave the cloned
+#   policy 40 % alone (docs/results.md §12). `micro` with the per-frame latent, 3,000 steps at batch 64, and
+#   10 episodes per seed (50 per cell over 5 seeds, where the paper reports σ). Measured on 2026-12-22
+#   (the README's "The study, run here"): a training 131 s wall / 125 CPU-s, an evaluation 42 s / 41 CPU-s
+#   (medians), the two cores ~90 % busy: the set is ~12,900 core-s, about 2.0 h. That run cancelled
+#   Tables III-V's seeds 3 and 4 to fit a session: its 105 runs took 79 min.
 # paper: Table VII and the paper presets, for a Ray cluster with GPUs: 64x64 pixels, 200,000 trajectories
 #   (Table IV: 100 % = 200k), the stacked-frame encoder (k = 4 frames, proprio with velocity), hier_k4,
 #   100,000 steps at batch 128 with AdamW lr 2e-4 (EMA 0.996 and CEM 64/4/3 over 8 steps are the
@@ -26,11 +28,12 @@
 cpu:
   seeds: [0, 1, 2, 3, 4]
   base:
-    data: {trajectories: 300, shard_size: 25, episode_steps: 100, obs_mode: state}
+    data: {trajectories: 1000, shard_size: 25, episode_steps: 100, obs_mode: state,
+           policy_mix: {fractions: {scripted: 1.0}}}
     model: {preset: micro}
     train: {steps: 3000, batch_size: 64, log_every: 50, checkpoint_every: 1000, device: cpu}
     planner: {device: cpu}
-    evaluation: {episodes: 20, media_episodes: 1}
+    evaluation: {episodes: 10, media_episodes: 1}
     resources:  # one core per stage, so two stages share this machine's two cores
       collect: {num_cpus: 1, memory_mb: 1024}
       train: {num_cpus: 1, memory_mb: 2048}

@@ -40,7 +40,8 @@ def test_every_shipped_sweep_is_a_valid_sweep_at_both_scales(scale):
         for _, spec in again.cells():
             if scale == "cpu":
                 assert spec.data.obs_mode == "state" and spec.train.device == "cpu" and spec.train.steps == 3000
-                assert spec.data.trajectories == 300 and spec.evaluation.episodes == 20
+                assert spec.data.trajectories == 1000 and spec.evaluation.episodes == 10
+                assert spec.data.policy_mix.fractions == {"scripted": 1.0}  # the Push recipe's data
                 assert spec.model.preset is None or PRESETS[spec.model.preset].scale == "cpu"
             else:  # Table VII
                 assert (spec.data.obs_mode, spec.data.image_size, spec.model.frame_stack) == ("pixels", 64, 4)
