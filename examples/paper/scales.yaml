@@ -41,7 +41,8 @@ cpu:
 paper:
   seeds: [0, 1, 2, 3, 4]
   base:
-    data: {trajectories: 200000, shard_size: 250, episode_steps: 100, obs_mode: pixels, image_size: 64}
+    data: {trajectories: 200000, shard_size: 250, episode_steps: 100, obs_mode: pixels, image_size: 64,
+           policy_mix: {fractions: {random: 0.3, scripted: 0.7}}}  # §VII-B: a mixture of random and scripted
     model: {preset: hier_k4, frame_stack: 4, proprio_velocity: true}
     train: {steps: 100000, batch_size: 128, lr: 2.0e-4, log_every: 100, checkpoint_every: 5000, device: cuda, amp: true}
     planner: {device: cuda}

@@ -1,7 +1,8 @@
 """`hjepa collect`: run a trajectory collection locally and print its manifest summary.
 
     hjepa collect --task push --trajectories 20 --out DIR
-    hjepa collect --task reach push --obs-mode state   # one collection over both tasks (one world model)
+    hjepa collect --task reach push                # one collection over both tasks (one world model)
+    hjepa collect --task push --obs-mode pixels --trajectories 300 --policy-mix scripted=0.7,random=0.3
     hjepa collect --config spec.yaml            # a CollectSpec as YAML (or JSON)
 
 Without `--out` the dataset goes to `$HJEPA_DATA_DIR/data/TASK-HASH` (default `./.hjepa/data`).
@@ -32,6 +33,20 @@ SPEC_FLAGS = {
 }
 
 
+def policy_fractions(text: str) -> dict[str, float]:
+    """`scripted=0.7,random=0.3` -> {"scripted": 0.7, "random": 0.3} (PolicyMix checks the names and the sum)."""
+    fractions = {}
+    for item in text.split(","):
+        name, sep, share = item.partition("=")
+        try:
+            fractions[name.strip()] = float(share)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item!r} is not NAME=SHARE (e.g. scripted=0.7,random=0.3)") from None
+        if not sep:
+            raise argparse.ArgumentTypeError(f"{item!r} is not NAME=SHARE (e.g. scripted=0.7,random=0.3)")
+    return fractions
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, help="a CollectSpec YAML/JSON file (instead of the spec flags)")
     parser.add_argument("--task", choices=["reach", "push"], nargs="+",
@@ -40,6 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for name, kind in SPEC_FLAGS.items():
         parser.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=None,
                             help=field_help(DataConfig, name, f"data.{name}"))
+    default_mix = ",".join(f"{k}={v:g}" for k, v in DataConfig().policy_mix.fractions.items())
+    parser.add_argument("--policy-mix", type=policy_fractions, metavar="NAME=SHARE,...",
+                        help=f"the policies that collect the trajectories and their shares (default {default_mix}; "
+                        "spec: data.policy_mix.fractions; names: scripted, scripted_reach, scripted_push, random)")
     parser.add_argument("--out", type=Path, help="dataset directory (default: DATA_ROOT/TASK-HASH)")
     parser.add_argument("--shards", type=lambda s: [int(i) for i in s.split(",")],
                         help="only these shard indices, comma separated (e.g. 0,1)")
@@ -49,6 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def spec_from_args(args: argparse.Namespace) -> CollectSpec:
     """The CollectSpec the flags or the config file describe (ValueError / ValidationError if bad)."""
     given = {name: getattr(args, name) for name in SPEC_FLAGS if getattr(args, name) is not None}
+    if args.policy_mix is not None:
+        given["policy_mix"] = {"fractions": args.policy_mix}
     if args.config is not None:
         if given or args.task:
             raise ValueError("give either --config or --task with spec flags, not both")

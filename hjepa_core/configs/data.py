@@ -24,11 +24,17 @@ from hjepa_core.configs.policy import PolicyMix
 from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_TRAJECTORIES
 
 PAPER_TRAJECTORIES = 200_000  # §VII-B; far beyond CPU scale, so not the default
-DEFAULT_TRAJECTORIES = 300  # the CPU recipe: ~370 MiB of 64x64 pixels in memory at 100 steps
+# The CPU recipe (measured in the README's results table): state observations, 1,000 trajectories of the
+# scripted experts. From pixels Push does not plan on this machine (the 3,000-step pixel latent does not
+# place the block well enough); the paper's 64x64 pixels and its mixture of random and scripted policies
+# are the paper scale's, set explicitly (examples/paper/scales.yaml).
+DEFAULT_TRAJECTORIES = 1000  # ~60 MiB of state vectors at 100 steps (1.2 GiB as 64x64 pixels)
+DEFAULT_OBS_MODE = "state"
+DEFAULT_POLICY_FRACTIONS = {"scripted": 1.0}  # the action proposal learns the approach from the experts
 DEFAULT_SHARD_SIZE = 25  # trajectories per shard: one unit of (Ray) work, a few seconds to collect
 DEFAULT_COMPRESSION_LEVEL = 6  # zlib default: ~5 ms per 64x64 100-step trajectory, ~50x smaller than raw
 
-_ENV_DEFAULTS = EnvConfig.model_fields  # one source of truth for episode_steps, image_size, obs_mode
+_ENV_DEFAULTS = EnvConfig.model_fields  # one source of truth for episode_steps and image_size
 # Policies that exist in every task (`scripted` is the expert of each trajectory's own task).
 MIXED_TASK_POLICIES = frozenset({"random", "scripted", "scripted_reach"})
 
@@ -126,10 +132,10 @@ class DataConfig(TaskMixConfig):
 
     trajectories: int = Field(DEFAULT_TRAJECTORIES, ge=1, le=MAX_TRAJECTORIES)
     fraction: float = Field(1.0, gt=0.0, le=1.0, description="nested-prefix share of the collection used")
-    policy_mix: PolicyMix = Field(default_factory=PolicyMix)
+    policy_mix: PolicyMix = Field(default_factory=lambda: PolicyMix(fractions=DEFAULT_POLICY_FRACTIONS))
     episode_steps: int = Field(_ENV_DEFAULTS["episode_steps"].default, ge=1)
     image_size: int = Field(_ENV_DEFAULTS["image_size"].default, ge=MIN_IMAGE_SIZE, le=MAX_IMAGE_SIZE)
-    obs_mode: Literal["pixels", "state"] = _ENV_DEFAULTS["obs_mode"].default
+    obs_mode: Literal["pixels", "state"] = DEFAULT_OBS_MODE
     data_seed: int = Field(0, ge=0, le=MAX_DATA_SEED)
     shard_size: int = Field(DEFAULT_SHARD_SIZE, ge=1, le=MAX_TRAJECTORIES)
     tasks: TaskMix = Field(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import pytest
@@ -24,9 +25,22 @@ def test_the_paper_recipe_is_the_papers_stacked_encoder_at_table_vii():
     assert (spec.train.batch_size, spec.train.lr, spec.model.preset) == (128, 2e-4, "hier_k4")
 
 
-def test_the_state_push_recipe_collects_the_scripted_expert_in_state_mode():
-    from hjepa_core.configs.data import CollectSpec
+def test_the_cpu_recipe_is_what_collect_does_with_no_flags():
+    """`hjepa collect --task T` collects the CPU recipe's data: the scripted expert, state mode, 1,000
+    trajectories; pixels and the paper's policy mixture are flags away."""
+    from hjepa_core.cli.collect import add_arguments, spec_from_args
 
-    spec = CollectSpec.model_validate(yaml.safe_load((EXAMPLES / "recipes" / "push_state_collect.yaml").read_text()))
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    spec = spec_from_args(parser.parse_args(["--task", "push"]))
     assert (spec.env.task, spec.env.obs_mode, spec.trajectories) == ("push", "state", 1000)
     assert spec.policy_mix.fractions == {"scripted": 1.0}
+    pixels = spec_from_args(parser.parse_args(["--task", "reach", "--obs-mode", "pixels", "--trajectories", "300",
+                                               "--policy-mix", "scripted=0.7,random=0.3"]))
+    assert (pixels.env.obs_mode, pixels.env.image_size, pixels.trajectories) == ("pixels", 64, 300)
+    assert pixels.policy_mix.fractions == {"scripted": 0.7, "random": 0.3}
+    for bad in ("scripted", "scripted=x", "scripted=0.5,random"):
+        with pytest.raises(SystemExit):  # argparse names --policy-mix and the item on stderr
+            parser.parse_args(["--task", "push", "--policy-mix", bad])
+    with pytest.raises(ValueError, match="policy_mix.fractions"):  # an unknown policy, or shares that do not sum to 1
+        spec_from_args(parser.parse_args(["--task", "push", "--policy-mix", "scripted=0.5"]))

@@ -61,8 +61,8 @@ silently.
     hjepa study paper --scale cpu --dry-run
     hjepa report 1 2 3 4 5 6 7 --out DIR
 - slow (@pytest.mark.slow, `bash scripts/test.sh --slow`), each run as written:
-    hjepa collect --task reach --out data/reach     (the CPU recipe: 300 trajectories at 64x64)
-    hjepa train --dataset data/reach --out runs/reach             (3,000 steps: ~9 min)
+    hjepa collect --task reach --out data/reach     (the CPU recipe: 1,000 expert trajectories, state)
+    hjepa train --dataset data/reach --out runs/reach             (3,000 steps: ~2.5 min)
     hjepa evaluate --checkpoint runs/reach/final.pt --planner hierarchical --seeds 0 1 2 3 4
     hjepa evaluate --planner mpc --task push --episodes 20 --seeds 0 1 2 3 4
     hjepa study paper --scale cpu                   (135 runs: submitted, checked, cancelled)

@@ -18,6 +18,7 @@ from mlflow import MlflowClient
 from hjepa_core.configs.model import AblationConfig, ModelConfig
 from hjepa_core.configs.sweep import SweepSpec
 from hjepa_core.data import prefix_count
+from hjepa_core.envs import STATE_DIM
 from hjepa_core.models import parameter_count
 from service import fits
 from service.cli import build_parser
@@ -57,6 +58,8 @@ def law_sweep():
     factors = []
     for run in plan.runs:
         model, ablations = ModelConfig.model_validate(run.spec["model"]), AblationConfig()
+        if model.obs_mode == "state":  # the trainer takes the state size from the data: the env's
+            model = model.model_copy(update={"state_dim": STATE_DIM})
         factors.append((float(parameter_count(model, ablations)),
                         float(prefix_count(run.spec["data"]["fraction"], TRAJECTORIES)), float(model.levels)))
     return plan, factors

@@ -47,6 +47,7 @@ def test_every_shipped_sweep_is_a_valid_sweep_at_both_scales(scale):
                 assert (spec.data.obs_mode, spec.data.image_size, spec.model.frame_stack) == ("pixels", 64, 4)
                 assert (spec.train.batch_size, spec.train.lr, spec.train.steps) == (128, 2e-4, 100_000)
                 assert spec.data.trajectories == 200_000 and spec.train.device == "cuda"
+                assert spec.data.policy_mix.fractions == {"random": 0.3, "scripted": 0.7}  # §VII-B's mixture
                 assert (spec.planner.cem.samples, spec.planner.cem.elites, spec.planner.cem.iterations,
                         spec.planner.cem.horizon) == (64, 4, 3, 8)
                 assert PRESETS[spec.model.preset].scale == "paper"
