@@ -18,6 +18,7 @@ import sys
 from pydantic import ValidationError
 
 from hjepa_core.cli.flags import add_json_flag
+from hjepa_core.cli.tables import render
 from hjepa_core.configs.model import DEFAULT_PRESET, ModelConfig
 from hjepa_core.configs.presets import PRESETS
 from hjepa_core.envs.tabletop import STATE_DIM
@@ -66,11 +67,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if not args.json:
         print(f"P: trainable parameters at {input_label(args.obs_mode, args.image_size)} input")
-        print(f"{'preset':<9} {'scale':<6} {'levels':>6} {'K':>3} {'backbone':<8} {'params':>12} {'paper':>8}")
-        for r in rows:
-            paper = f"{r['paper_params'] / 1e6:.0f}M" if r["paper_params"] else "-"
-            mark = "  (CPU default)" if r["default"] else ""
-            print(f"{r['name']:<9} {r['scale']:<6} {r['levels']:>6} {r['K'] or '-':>3} {r['backbone']:<8} "
-                  f"{r['params']:>12,} {paper:>8}{mark}")
+        print(render(["preset", "scale", "levels", "K", "backbone", "params", "paper", ""],
+                     ([r["name"], r["scale"], r["levels"], r["K"], r["backbone"], f"{r['params']:,}",
+                       f"{r['paper_params'] / 1e6:.0f}M" if r["paper_params"] else None,
+                       "(CPU default)" if r["default"] else ""] for r in rows),
+                     right=["levels", "K", "params", "paper"]))
     print(json.dumps(rows))
     return 0

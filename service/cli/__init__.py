@@ -5,6 +5,12 @@ import). The science commands, which need no server, live
 with the science (`hjepa_core.cli`); `fit` fits a CSV there and a stored sweep through the API.
 
 Each subcommand module exposes `add_arguments(parser)` and `run(args) -> int | None`.
+
+Parsing stays with the standard library's argparse: Click (and Typer, built on it) refuses an option
+with a variable number of values ("Options cannot have nargs < 0"), and the documented command lines
+use them (`hjepa evaluate --seeds 0 1 2 3 4`, `hjepa collect --task reach push`). What repeated per
+command is shared instead: the `--json` flag (`hjepa_core.cli.flags`), the paging flags
+(`service.cli.pages`), and the tables, drawn by Rich (`hjepa_core.cli.tables`).
 """
 
 from __future__ import annotations

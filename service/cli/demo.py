@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hjepa_core.cli.tables import render
 from hjepa_core.configs.stages import STAGES
 from hjepa_core.configs.sweep import SweepSpec
 
@@ -182,16 +183,21 @@ def study_document(text: str, study: str | None) -> tuple[str, str]:
 
 def watch_progress(ctx: DemoContext) -> None:
     """Progress per stage until every run of the demo is final (or the timeout): one bar per stage on a
-    terminal, and a plain line per change otherwise (a log file or a pipe would fill with redraws)."""
-    from tqdm import tqdm
+    terminal (Rich), and a plain line per change otherwise (a log file or a pipe would fill with redraws)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     deadline = ctx.started + ctx.timeout
     counts = stage_progress(ctx.db, ctx.sweep_ids)
     stages = [stage for stage in STAGES if stage in counts]
-    bars = {stage: tqdm(total=counts[stage]["total"], desc=f"{stage:<8}", unit="job", dynamic_ncols=True,
-                        file=sys.stdout) for stage in stages} if ctx.progress and sys.stdout.isatty() else {}
-    lines = ctx.progress and not bars
+    bars = Progress(TextColumn("  {task.description:<8}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("jobs done (running {task.fields[running]}, failed {task.fields[failed]})"),
+                    TimeElapsedColumn()) if ctx.progress and sys.stdout.isatty() else None
+    tasks = {stage: bars.add_task(stage, total=counts[stage]["total"], running=0, failed=0)
+             for stage in stages} if bars else {}
+    lines = ctx.progress and bars is None
     shown: dict[str, tuple[int, int, int]] = {}
+    if bars:
+        bars.start()
     try:
         while True:
             counts = stage_progress(ctx.db, ctx.sweep_ids)
@@ -201,10 +207,8 @@ def watch_progress(ctx: DemoContext) -> None:
                 if state == shown.get(stage):  # report changes only
                     continue
                 shown[stage] = state
-                if stage in bars:
-                    bars[stage].set_postfix({"running": c["running"], "failed": c["failed"]}, refresh=False)
-                    bars[stage].update(c["done"] - bars[stage].n)
-                    bars[stage].refresh()
+                if bars:
+                    bars.update(tasks[stage], completed=c["done"], running=c["running"], failed=c["failed"])
                 elif lines:
                     print(progress_line(stage, c), flush=True)
             if runs_live(ctx.db, ctx.sweep_ids) == 0:
@@ -215,8 +219,8 @@ def watch_progress(ctx: DemoContext) -> None:
                 return
             time.sleep(POLL_S)
     finally:
-        for bar in bars.values():
-            bar.close()
+        if bars:
+            bars.stop()
 
 
 def progress_line(stage: str, counts: dict[str, int]) -> str:
@@ -469,23 +473,20 @@ def format_results(rows: list[RunRow]) -> str:
     cells: dict[tuple[str, str], list[RunRow]] = defaultdict(list)
     for row in rows:  # the seeds of a grid cell share its grid values
         cells[(row.sweep, json.dumps(row.params, sort_keys=True))].append(row)
-    lines = []
-    header = (f"  {'sweep':<20}{'cell':<32}{'P':>11}{'D':>6}{'L':>3}  {'success (mean ± σ)':<14}{'seeds':<11}"
-              f"{'ever':>5}{'final cm':>9}{'probe':>6}")
-    lines.append(header)
+    rows = []
     for (sweep, _), group in cells.items():
         first = group[0]
         label = " ".join(f"{path.rsplit('.', 1)[-1]}={value}" for path, value in first.params.items()) or "default"
         done = [r.success for r in group if r.success is not None]
-        seeds = f"{len(done)}/{len(group)} seeds"
         unfinished = sorted({r.status for r in group if r.success is None})
-        note = f"  ({', '.join(unfinished)})" if unfinished else ""
-        lines.append(f"  {sweep:<20}{label:<32}{first.P:>11,}{first.D:>6}{first.L:>3}  "
-                     f"{mean_and_sigma(done):<14}{seeds:<11}{mean_of(group, 'ever_success'):>5}"
-                     f"{mean_of(group, 'final_distance_m', 100.0, 1):>9}{mean_of(group, 'probe_rank'):>6}{note}")
-    lines.append("  ever: success at any step; final cm: final distance to the goal; probe: the energy probe's rank "
-                 "correlation (README: Can this model plan?)")
-    return "\n".join(lines)
+        rows.append([sweep, label, f"{first.P:,}", first.D, first.L, mean_and_sigma(done),
+                     f"{len(done)}/{len(group)} seeds", mean_of(group, "ever_success"),
+                     mean_of(group, "final_distance_m", 100.0, 1), mean_of(group, "probe_rank"),
+                     f"({', '.join(unfinished)})" if unfinished else ""])
+    headers = ["sweep", "cell", "P", "D", "L", "success (mean ± σ)", "seeds", "ever", "final cm", "probe", ""]
+    table = render(headers, rows, right=["P", "D", "L", "ever", "final cm", "probe"], indent=2)
+    return (f"{table}\n  ever: success at any step; final cm: final distance to the goal; probe: the energy probe's "
+            "rank correlation (README: Can this model plan?)")
 
 
 # -- the command ---------------------------------------------------------------------------------

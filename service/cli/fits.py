@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from hjepa_core.cli.tables import render
 from service.cli.pages import add_page_arguments, print_page
 from service.client import Client
 
@@ -31,15 +32,15 @@ def exponent(fit: dict[str, Any], name: str) -> str:
 
 
 def table(items: list[dict]) -> str:
-    header = f"{'fit':>5} {'sweep':>6} {'owner':<10} {'created':<19} {'runs':>5} {'R²':>6}  exponents"
     rows = []
     for item in items:
         fit = item["fit"]
         r2 = fit.get("r2")
         shown = "  ".join(exponent(fit, name) for name in EXPONENTS if name in fit.get("params", {}))
-        rows.append(f"{item['id']:>5} {item['sweep_id'] or '-':>6} {item['owner']:<10} {item['created_at'][:19]:<19} "
-                    f"{len(item['run_ids']):>5} {'-' if r2 is None else f'{r2:.3f}':>6}  {shown or '-'}")
-    return "\n".join([header, *rows])
+        rows.append([item["id"], item["sweep_id"], item["owner"], item["created_at"][:19], len(item["run_ids"]),
+                     None if r2 is None else f"{r2:.3f}", shown or None])
+    return render(["fit", "sweep", "owner", "created", "runs", "R²", "exponents"], rows,
+                  right=["fit", "sweep", "runs", "R²"])
 
 
 def run(args: argparse.Namespace, client: Client | None = None) -> int:

@@ -18,6 +18,7 @@ import json
 import sys
 from typing import Any
 
+from hjepa_core.cli.tables import render
 from service.cli.pages import add_page_arguments, footer
 from service.client import ApiError, Client
 from workers.metric_names import stored_name
@@ -40,14 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def table(items: list[dict]) -> str:
-    header = f"{'run':>6} {'sweep':>6} {'owner':<10} {'status':<10} {'seed':>5}  params / metrics"
     rows = []
     for run in items:
         params = " ".join(f"{k}={v}" for k, v in run["params"].items())
         metrics = " ".join(f"{k}={v:.4g}" for k, v in sorted(run["metrics"].items()))
-        rows.append(f"{run['id']:>6} {run['sweep_id']:>6} {run['owner']:<10} {run['status']:<10} {run['seed']:>5}  "
-                    f"{params}{'  | ' + metrics if metrics else ''}")
-    return "\n".join([header, *rows])
+        rows.append([run["id"], run["sweep_id"], run["owner"], run["status"], run["seed"],
+                     f"{params}{'  | ' + metrics if metrics else ''}"])
+    return render(["run", "sweep", "owner", "status", "seed", "params / metrics"], rows, right=["run", "sweep", "seed"])
 
 
 RUN_FIELDS = ("id", "sweep_id", "owner", "status", "seed")
@@ -82,9 +82,7 @@ def write_csv(items: list[dict], columns: list[str]) -> None:
 def column_table(items: list[dict], columns: list[str]) -> str:
     def text(value: Any) -> str:
         return f"{value:.4g}" if isinstance(value, float) else str(value)
-    rows = [columns, *([text(cell(r, c)) for c in columns] for r in items)]
-    widths = [max(len(row[i]) for row in rows) for i in range(len(columns))]
-    return "\n".join("  ".join(v.ljust(w) for v, w in zip(row, widths)).rstrip() for row in rows)
+    return render(columns, ([text(cell(r, c)) for c in columns] for r in items))
 
 
 def run(args: argparse.Namespace, client: Client | None = None) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from hjepa_core.cli.tables import render
 from service.cli.pages import add_page_arguments, print_page
 from service.client import Client
 
@@ -14,14 +15,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def table(items: list[dict]) -> str:
-    header = f"{'sweep':>6} {'owner':<10} {'created':<19} {'name':<28} runs"
     rows = []
     for sweep in items:
         runs = " ".join(f"{status}={count}" for status, count in sorted(sweep["runs"].items()) if count)
         cancelled = " (cancelled)" if sweep["cancelled_at"] else ""
-        rows.append(f"{sweep['id']:>6} {sweep['owner']:<10} {sweep['created_at'][:19]:<19} {sweep['name'][:28]:<28} "
-                    f"{runs or '-'}{cancelled}")
-    return "\n".join([header, *rows])
+        rows.append([sweep["id"], sweep["owner"], sweep["created_at"][:19], sweep["name"], f"{runs or '-'}{cancelled}"])
+    return render(["sweep", "owner", "created", "name", "runs"], rows, right=["sweep"])
 
 
 def run(args: argparse.Namespace, client: Client | None = None) -> int:
