@@ -29,6 +29,7 @@ import argparse
 import functools
 import hashlib
 import json
+import logging
 import os
 import socket
 import sys
@@ -141,6 +142,9 @@ def start_service(ctx: DemoContext) -> None:
     from workers.ray_runtime import init_ray, shutdown_ray
 
     settings = ctx.settings
+    # MLflow logs its store's set-up at INFO ("Creating initial MLflow database tables..."), which would
+    # land between the demo's progress lines; its warnings and errors still show.
+    logging.getLogger("mlflow").setLevel(logging.WARNING)
     upgrade(settings.database_url)
     ctx.db = Database(settings.database_url)
     ctx.services.append(ctx.db.dispose)

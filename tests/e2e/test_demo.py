@@ -24,7 +24,7 @@ LEARNING = {
 }
 
 
-def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_path, capsys):
+def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_path, capfd):
     levels2 = tmp_path / "levels2.yaml"
     grid = {"model.preset": ["nano", "micro"], "data.fraction": [0.25, 0.5, 1.0]}  # the fit needs 8 settings
     levels2.write_text(sweep_yaml("tiny-levels2", grid, model={"preset": "nano", "levels": 2},
@@ -35,7 +35,8 @@ def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_p
     args = ["demo", "--data-dir", str(tmp_path / "data"), "--sweep", str(levels2), "--sweep", str(levels1), "--quiet"]
 
     assert main(args) == 0
-    out = capsys.readouterr().out
+    out, err = capfd.readouterr()  # the file descriptors: what a log of the demo would hold
+    assert "INFO mlflow" not in out + err  # MLflow's set-up lines do not land between the demo's lines
     assert "sweep 1 tiny-levels2: 6 runs" in out and "sweep 2 tiny-levels1: 2 runs" in out
     assert "sizing: tiny CPU runs: 40 trajectories of 24 steps of state observations, 150 training steps" in out
     nano = parameter_count(ModelConfig(preset="nano", obs_mode="state", state_dim=17))
@@ -82,6 +83,6 @@ def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_p
                 "viewStateShareKey=hjepa-grid&workflowType=machine_learning") in next_steps
 
     assert main(args) == 0  # again: the same sweeps, shown, not run again
-    again = capsys.readouterr().out
+    again = capfd.readouterr().out
     assert "sweep 1 tiny-levels2: 6 runs (submitted by an earlier demo: shown again)" in again
     assert [line for line in again.splitlines() if line.startswith("  tiny-")] == rows
