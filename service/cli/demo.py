@@ -197,10 +197,10 @@ def watch_progress(ctx: DemoContext) -> None:
                     TextColumn("jobs done (running {task.fields[running]}, failed {task.fields[failed]})"),
                     TimeElapsedColumn()) if ctx.progress and sys.stdout.isatty() else None
     tasks = {stage: bars.add_task(stage, total=counts[stage]["total"], running=0, failed=0)
-             for stage in stages} if bars else {}
+             for stage in stages} if bars is not None else {}
     lines = ctx.progress and bars is None
     shown: dict[str, tuple[int, int, int]] = {}
-    if bars:
+    if bars is not None:
         bars.start()
     try:
         while True:
@@ -211,7 +211,7 @@ def watch_progress(ctx: DemoContext) -> None:
                 if state == shown.get(stage):  # report changes only
                     continue
                 shown[stage] = state
-                if bars:
+                if bars is not None:
                     bars.update(tasks[stage], completed=c["done"], running=c["running"], failed=c["failed"])
                 elif lines:
                     print(progress_line(stage, c), flush=True)
@@ -223,7 +223,7 @@ def watch_progress(ctx: DemoContext) -> None:
                 return
             time.sleep(POLL_S)
     finally:
-        if bars:
+        if bars is not None:
             bars.stop()
 
 
@@ -477,19 +477,19 @@ def format_results(rows: list[RunRow]) -> str:
     cells: dict[tuple[str, str], list[RunRow]] = defaultdict(list)
     for row in rows:  # the seeds of a grid cell share its grid values
         cells[(row.sweep, json.dumps(row.params, sort_keys=True))].append(row)
-    rows = []
+    table = []
     for (sweep, _), group in cells.items():
         first = group[0]
         label = " ".join(f"{path.rsplit('.', 1)[-1]}={value}" for path, value in first.params.items()) or "default"
         done = [r.success for r in group if r.success is not None]
         unfinished = sorted({r.status for r in group if r.success is None})
-        rows.append([sweep, label, f"{first.P:,}", first.D, first.L, mean_and_sigma(done),
-                     f"{len(done)}/{len(group)} seeds", mean_of(group, "ever_success"),
-                     mean_of(group, "final_distance_m", 100.0, 1), mean_of(group, "probe_rank"),
-                     f"({', '.join(unfinished)})" if unfinished else ""])
+        table.append([sweep, label, f"{first.P:,}", first.D, first.L, mean_and_sigma(done),
+                      f"{len(done)}/{len(group)} seeds", mean_of(group, "ever_success"),
+                      mean_of(group, "final_distance_m", 100.0, 1), mean_of(group, "probe_rank"),
+                      f"({', '.join(unfinished)})" if unfinished else ""])
     headers = ["sweep", "cell", "P", "D", "L", "success (mean ± σ)", "seeds", "ever", "final cm", "probe", ""]
-    table = render(headers, rows, right=["P", "D", "L", "ever", "final cm", "probe"], indent=2)
-    return (f"{table}\n  ever: success at any step; final cm: final distance to the goal; probe: the energy probe's "
+    text = render(headers, table, right=["P", "D", "L", "ever", "final cm", "probe"], indent=2)
+    return (f"{text}\n  ever: success at any step; final cm: final distance to the goal; probe: the energy probe's "
             "rank correlation (README: Can this model plan?)")
 
 
