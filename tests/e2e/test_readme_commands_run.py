@@ -65,7 +65,7 @@ silently.
     hjepa train --dataset data/reach --out runs/reach             (3,000 steps: ~2.5 min)
     hjepa evaluate --checkpoint runs/reach/final.pt --planner hierarchical --seeds 0 1 2 3 4
     hjepa evaluate --planner mpc --task push --episodes 20 --seeds 0 1 2 3 4
-    hjepa study paper --scale cpu                   (135 runs: submitted, checked, cancelled)
+    hjepa study paper --scale cpu                   (123 runs: submitted, checked, cancelled)
     hjepa study paper --scale paper                 (155 runs: submitted, checked, cancelled)
 """
 
@@ -403,7 +403,7 @@ def dry_run(result: Result, live: Live) -> None:
 
 def study_submitted(result: Result, live: Live) -> None:
     ids = [int(i) for i in re.findall(r"^sweep (\d+) ", result.out, re.M)]
-    for sweep_id in ids:  # do not run the study here: 135 (cpu) or 155 (paper) runs
+    for sweep_id in ids:  # do not run the study here: 123 (cpu) or 155 (paper) runs
         live.api.cancel("sweep", sweep_id)
     assert ids and f"then: hjepa report {' '.join(map(str, ids))} --out paper-report" in result.out
 

@@ -57,4 +57,4 @@ def test_the_commands_answer_one_json_line(as_alice, tmp_path, capsys):  # noqa:
     assert [token["revoked_at"] for token in only_json(capsys)] == [None]
     assert cli(["study", "paper", "--scale", "cpu", "--dry-run", "--json"]) == 0
     study = only_json(capsys)
-    assert (study["tag"], study["runs"], study["distinct_jobs"]["train"]) == ("paper-cpu", 135, 70)
+    assert (study["tag"], study["runs"], study["distinct_jobs"]["train"]) == ("paper-cpu", 123, 60)

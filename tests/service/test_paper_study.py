@@ -18,7 +18,7 @@ from service.report.runs import RunFacts
 from service.studies import SCALES, distinct_jobs, load_study
 
 # what the study claims (examples/paper/scales.yaml): one collection per task, one training per model and seed
-CLAIMED = {"cpu": {"collect": 2, "train": 70, "evaluate": 100, "runs": 135, "sweeps": 7},
+CLAIMED = {"cpu": {"collect": 2, "train": 60, "evaluate": 90, "runs": 123, "sweeps": 7},
            "paper": {"collect": 3, "train": 75, "evaluate": 120, "runs": 155, "sweeps": 8}}
 ONE_MODEL_ROWS = "(one model, both tasks)"  # Table II's rows run at paper scale only
 
@@ -36,7 +36,8 @@ def test_every_shipped_sweep_is_a_valid_sweep_at_both_scales(scale):
         again = SweepSpec.from_text(sweep.text, "json")  # what is sent is what the API validates
         assert again == sweep.spec and again.name.endswith(f"-{scale}")
         assert again.study == ("paper-cpu" if scale == "cpu" else "paper")
-        assert again.seeds == [0, 1, 2, 3, 4]  # 5 seeds: the paper reports σ
+        # 5 seeds where the paper reports σ; its Table V has none, so the cpu scale's ablations run 3
+        assert again.seeds == ([0, 1, 2] if (scale, sweep.table) == ("cpu", "V") else [0, 1, 2, 3, 4])
         for _, spec in again.cells():
             if scale == "cpu":
                 assert spec.data.obs_mode == "state" and spec.train.device == "cpu" and spec.train.steps == 3000
