@@ -7,19 +7,16 @@
 # the runs the tables have in common are the same stage work: one collection per task, and one training
 # per (model, seed) whatever the planner and whichever tables use it (stage keys, hjepa_core/configs/stages.py).
 #
-# cpu: this 2-core machine, about 2 hours for the whole set: 135 runs in 7 sweeps, 172 distinct jobs
-#   (2 collections, 70 trainings, 100 evaluations; `hjepa study paper --scale cpu --dry-run` lists them).
+# cpu: this 2-core machine, about 2 hours for the whole set: 123 runs in 7 sweeps, 152 distinct jobs
+#   (2 collections, 60 trainings, 90 evaluations; `hjepa study paper --scale cpu --dry-run` lists them).
 #   STATE mode, which the tables allow (they compare planners, sizes, data and ablations, not the
-#   encoder): a pixel training costs 9-10 min on one core, a state one about 2 min. The data is the
-#   state-mode Push recipe's (examples/recipes/push_state_collect.yaml): 1,000 trajectories of the
-#   scripted expert, from which the action proposal learns the approach around the block (flat 95 %,
-#   hierarchical 92 % on the README's evaluation seeds). The commands' default mix (300 trajectories,
-#   30 % random) was not measured with the proposal; its 180 scripted trajectories gave the cloned
-#   policy 40 % alone (docs/results.md §12). `micro` with the per-frame latent, 3,000 steps at batch 64, and
-#   10 episodes per seed (50 per cell over 5 seeds, where the paper reports σ). Measured on 2026-12-22
-#   (the README's "The study, run here"): a training 131 s wall / 125 CPU-s, an evaluation 42 s / 41 CPU-s
-#   (medians), the two cores ~90 % busy: the set is ~12,900 core-s, about 2.0 h. That run cancelled
-#   Tables III-V's seeds 3 and 4 to fit a session: its 105 runs took 79 min.
+#   encoder): a pixel training costs 9-10 min on one core, a state one about 2 min. The data, the model
+#   and the training are the CPU recipe's, the commands' defaults (1,000 trajectories of the scripted
+#   expert, from which the action proposal learns the approach around the block; `micro` with the
+#   per-frame latent, 3,000 steps at batch 64), written out here so that the study does not move when a
+#   default does. 10 episodes per seed; 5 seeds in Tables I-IV (the paper reports σ in I, III and IV), 3 for Table V's
+#   ablations (table5_ablations.yaml). Measured on 2026-12-22 (the README's "The study, run here"): a
+#   training 131 s wall / 125 CPU-s, an evaluation 42 s / 41 CPU-s (medians), the two cores ~90 % busy.
 # paper: Table VII and the paper presets, for a Ray cluster with GPUs: 64x64 pixels, 200,000 trajectories
 #   (Table IV: 100 % = 200k), the stacked-frame encoder (k = 4 frames, proprio with velocity), hier_k4,
 #   100,000 steps at batch 128 with AdamW lr 2e-4 (EMA 0.996 and CEM 64/4/3 over 8 steps are the
