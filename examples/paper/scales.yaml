@@ -14,9 +14,10 @@
 #   and the training are the CPU recipe's, the commands' defaults (1,000 trajectories of the scripted
 #   expert, from which the action proposal learns the approach around the block; `micro` with the
 #   per-frame latent, 3,000 steps at batch 64), written out here so that the study does not move when a
-#   default does. 10 episodes per seed; 5 seeds in Tables I-IV (the paper reports σ in I, III and IV), 3 for Table V's
-#   ablations (table5_ablations.yaml). Measured on 2026-12-22 (the README's "The study, run here"): a
-#   training 131 s wall / 125 CPU-s, an evaluation 42 s / 41 CPU-s (medians), the two cores ~90 % busy.
+#   default does. 10 episodes per seed; 5 seeds in Tables I-IV (the paper reports σ in I, III and IV),
+#   3 for Table V's ablations (table5_ablations.yaml). Measured on 2026-12-22 (the README's "The study,
+#   run here"): a training 131 s wall / 125 CPU-s, an evaluation 42 s / 41 CPU-s (medians), the two
+#   cores ~90 % busy.
 # paper: Table VII and the paper presets, for a Ray cluster with GPUs: 64x64 pixels, 200,000 trajectories
 #   (Table IV: 100 % = 200k), the stacked-frame encoder (k = 4 frames, proprio with velocity), hier_k4,
 #   100,000 steps at batch 128 with AdamW lr 2e-4 (EMA 0.996 and CEM 64/4/3 over 8 steps are the
