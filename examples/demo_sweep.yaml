@@ -4,9 +4,9 @@
 #
 # Reach with a two-level H-JEPA planned by Algorithm 1 (hierarchical CEM), over three CPU model
 # sizes x three data fractions x two seeds = 18 runs. Sized so that the whole demo fits in about
-# 15 minutes on a 2-core CPU: state observations (the pixel recipe is `hjepa collect` / `hjepa train`
-# with no flags, which trains for minutes, not seconds), 120 trajectories of 40 steps, 300 training
-# steps, 8 evaluation episodes. At this size success rises with the model size and the data, which is
+# 15 minutes on a 2-core CPU: state observations, 120 trajectories of 40 steps (70 % scripted, 30 %
+# random: with less data than the CPU recipe's 1,000 expert trajectories, success still varies), 300
+# training steps, 8 evaluation episodes. At this size success rises with the model size and the data, which is
 # what the scaling fit needs; the README's results table holds the full recipe's figures.
 # No action proposal (ModelConfig.action_proposal, on by default in state mode): its fit gets only the
 # training's 300 steps here, and with it the demo measured 605 s, mini's hierarchical runs at 44-69 %
@@ -14,7 +14,8 @@
 name: demo-reach-levels2
 base:
   task: reach
-  data: {trajectories: 120, shard_size: 30, episode_steps: 40, obs_mode: state}
+  data: {trajectories: 120, shard_size: 30, episode_steps: 40, obs_mode: state,
+         policy_mix: {fractions: {scripted: 0.7, random: 0.3}}}  # the mix the demo's figures were measured on
   model: {preset: micro, levels: 2, action_proposal: false}
   train: {steps: 300, batch_size: 64, log_every: 10, checkpoint_every: 100, device: cpu}
   planner: {kind: hierarchical, device: cpu}

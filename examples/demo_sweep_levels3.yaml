@@ -5,7 +5,8 @@
 name: demo-reach-levels3
 base:
   task: reach
-  data: {trajectories: 120, shard_size: 30, episode_steps: 40, obs_mode: state}
+  data: {trajectories: 120, shard_size: 30, episode_steps: 40, obs_mode: state,
+         policy_mix: {fractions: {scripted: 0.7, random: 0.3}}}  # the mix the demo's figures were measured on
   model: {preset: micro, levels: 3, action_proposal: false}  # see demo_sweep.yaml
   train: {steps: 300, batch_size: 64, log_every: 10, checkpoint_every: 100, device: cpu}
   planner: {kind: hierarchical, device: cpu}

@@ -5,6 +5,10 @@
     hjepa collect --task push --obs-mode pixels --trajectories 300 --policy-mix scripted=0.7,random=0.3
     hjepa collect --config spec.yaml            # a CollectSpec as YAML (or JSON)
 
+The flags start from the CPU recipe (`DataConfig`'s defaults: state mode, 1,000 trajectories of the
+scripted expert); a `--config` CollectSpec starts from the env's and the policy mix's own defaults
+(64x64 pixels, 70 % scripted and 30 % random), so such a file says what it leaves out.
+
 Without `--out` the dataset goes to `$HJEPA_DATA_DIR/data/TASK-HASH` (default `./.hjepa/data`).
 Running it again with the same spec reuses the dataset; an interrupted run resumes.
 """

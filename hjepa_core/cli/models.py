@@ -4,7 +4,7 @@ parameter counts P.
 P is counted from the instantiated modules (on the meta device): trainable online parameters, EMA
 copies excluded (`hjepa_core.models.params`). P depends on the input: the encoder's first layers grow
 with the image size, and state mode has no conv stack, so the header says which input was counted
-(default: 64x64 pixels, the CPU recipe's and the paper's). The last line is a JSON list with one object per preset:
+(default: 64x64 pixels, the paper's input; `--obs-mode state` counts the CPU recipe's). The last line is a JSON list with one object per preset:
 `name`, `levels`, `K` (None for one level), `params`, plus `scale`, `backbone`, `latent_dims` and
 `paper_params` (Table III's count in parameters, for the paper presets).
 """

@@ -29,6 +29,6 @@ def render(headers: Sequence[str], rows: Iterable[Sequence[Any]], right: Iterabl
         table.add_row(*(Text("-" if value is None else str(value)) for value in row))
     tty = sys.stdout.isatty()
     buffer = io.StringIO()
-    Console(file=buffer, width=NO_WRAP_WIDTH, force_terminal=tty, color_system="standard" if tty else None,
-            highlight=False).print(table)
+    Console(file=buffer, width=NO_WRAP_WIDTH, force_terminal=tty, force_jupyter=False,  # a notebook gets the text too
+            color_system="standard" if tty else None, highlight=False).print(table)
     return "\n".join(" " * indent + line.rstrip() for line in buffer.getvalue().splitlines())

@@ -24,7 +24,7 @@ How the sizes map onto the network (see `hjepa_core.models`):
   nothing forces the latent to keep what the actions change (see `hjepa_core.training.objective`).
 - `action_proposal` adds the paper's "short action proposal" (§V-C), a goal-conditioned policy fitted on
   the trained model's frozen latents (`hjepa_core.models.proposal`). Not part of the world model, and not
-  counted in P. By default on in state mode only: from the CPU recipe's pixel latent the cloned policy
+  counted in P. By default on in state mode only: from the pixel recipe's latent the cloned policy
   reaches 10-15 % alone, and as CEM's prior it took Reach from 100 % to 30 % (validation seeds).
 """
 
@@ -103,7 +103,7 @@ class ModelConfig(StrictModel):
     action_proposal: bool = Field(
         None, description="fit the action proposal a_t ≈ pi(z_t, c¹) after training, cloned from the data's "
         "actions toward hindsight goals on the frozen latents (TrainConfig.proposal); planners use it as CEM's "
-        "prior. Left out: on for state observations, off for pixels, where the CPU recipe's latent is too "
+        "prior. Left out: on for state observations, off for pixels, where the pixel recipe's latent is too "
         "coarse to clone from and the prior hurts (docs/results.md §12)"
     )
     goal_fusion: GoalFusion = Field(

@@ -22,7 +22,7 @@ VICREG_VARIANCE_WEIGHT = 25.0
 VICREG_COVARIANCE_WEIGHT = 1.0
 
 # The CPU recipe (README, docs/results.md): 3,000 steps at batch 64 train the per-frame micro model on
-# state observations in about 2 minutes on one core (on 64x64 frames in about 8-9 minutes). Table VII's batch is 128 (examples/recipes/paper_train.yaml).
+# state observations in about 2.5 minutes on one core (the proposal's fit included) (on 64x64 frames in about 8-9 minutes). Table VII's batch is 128 (examples/recipes/paper_train.yaml).
 CPU_RECIPE_STEPS = 3000
 CPU_RECIPE_BATCH_SIZE = 64
 
@@ -62,7 +62,7 @@ class ProposalFitConfig(StrictModel):
 class TrainConfig(StrictModel):
     """Optimisation, loss weights (Eq. 12), EMA schedule (Eq. 8), logging and checkpoints."""
 
-    steps: int = Field(CPU_RECIPE_STEPS, ge=1, le=MAX_STEPS, description="optimizer steps (the CPU recipe: about 2 min in state mode, 8-9 on 64x64 pixels)")
+    steps: int = Field(CPU_RECIPE_STEPS, ge=1, le=MAX_STEPS, description="optimizer steps (the CPU recipe: about 2.5 min in state mode, 8-9 on 64x64 pixels)")
     batch_size: int = Field(
         CPU_RECIPE_BATCH_SIZE, ge=2, le=MAX_BATCH_SIZE, description="Table VII: 128; the CPU recipe: 64 (>= 2 for batch statistics)"
     )

@@ -143,8 +143,10 @@ def start_service(ctx: DemoContext) -> None:
 
     settings = ctx.settings
     # MLflow logs its store's set-up at INFO ("Creating initial MLflow database tables..."), which would
-    # land between the demo's progress lines; its warnings and errors still show.
-    logging.getLogger("mlflow").setLevel(logging.WARNING)
+    # land between the demo's progress lines; its warnings and errors still show, and a level the user
+    # set (MLFLOW_LOGGING_LEVEL) wins.
+    if "MLFLOW_LOGGING_LEVEL" not in os.environ:
+        logging.getLogger("mlflow").setLevel(logging.WARNING)
     upgrade(settings.database_url)
     ctx.db = Database(settings.database_url)
     ctx.services.append(ctx.db.dispose)
