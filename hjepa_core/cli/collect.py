@@ -41,13 +41,11 @@ def policy_fractions(text: str) -> dict[str, float]:
     """`scripted=0.7,random=0.3` -> {"scripted": 0.7, "random": 0.3} (PolicyMix checks the names and the sum)."""
     fractions = {}
     for item in text.split(","):
-        name, sep, share = item.partition("=")
+        name, _, share = item.partition("=")
         try:
-            fractions[name.strip()] = float(share)
+            fractions[name.strip()] = float(share)  # no '=' leaves share empty: not a number either
         except ValueError:
             raise argparse.ArgumentTypeError(f"{item!r} is not NAME=SHARE (e.g. scripted=0.7,random=0.3)") from None
-        if not sep:
-            raise argparse.ArgumentTypeError(f"{item!r} is not NAME=SHARE (e.g. scripted=0.7,random=0.3)")
     return fractions
 
 
