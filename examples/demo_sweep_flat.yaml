@@ -1,7 +1,7 @@
 # The embedded demo's one-level runs (see demo_sweep.yaml): the default model size over the same data
 # fractions and seeds with a flat (one-level) JEPA, planned by level-1 CEM toward the goal. A separate
-# sweep because a one-level model cannot be planned hierarchically: the planner follows the levels,
-# and a grid varies its axes independently. 6 runs.
+# sweep because its grid is smaller (one size); a grid may vary `model.levels` from 1 too, when it
+# leaves `planner.kind` unset, which then follows each cell's model. 6 runs.
 name: demo-reach-levels1
 base:
   task: reach

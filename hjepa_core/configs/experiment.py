@@ -111,6 +111,20 @@ class ExperimentSpec(StrictModel):
             data[section] = {**target, name: value}
         return data
 
+    @model_validator(mode="after")
+    def _planner_fits_the_model(self) -> ExperimentSpec:
+        """A hierarchical planner needs a level above level 1 to propose its sub-goals. Left unset,
+        the planner follows the model (flat on one level, so one sweep can vary `model.levels` from 1);
+        set to hierarchical on one level, it is refused here, before anything runs."""
+        if self.planner.kind != "hierarchical" or self.ablations.levels(self.model) >= 2:
+            return self
+        if "kind" not in self.planner.model_fields_set:
+            self.planner.kind = "flat"
+            return self
+        built = "ablations.no_level2 builds level 1 only" if self.ablations.no_level2 else "model.levels is 1"
+        raise ValueError(f"planner.kind='hierarchical' needs a model with two or more levels and {built}: "
+                         "plan it with planner.kind='flat', or leave planner.kind unset to follow the model")
+
     def __eq__(self, other: object) -> bool:
         """Equal values are equal specs, however they were written."""
         if not isinstance(other, ExperimentSpec):

@@ -3,7 +3,8 @@
 `PlannerConfig.kind` picks the planner:
 
 - `flat`: level-1 CEM toward the final goal embedding (the paper's single-level JEPA planner).
-- `hierarchical`: Algorithm 1 — the upper level(s) propose a sub-goal, level-1 CEM plans toward it.
+- `hierarchical`: Algorithm 1 — the upper level(s) propose a sub-goal, level-1 CEM plans toward it. The
+  default; an experiment spec that leaves `kind` unset plans a one-level model flat.
 - `mpc`: the manual baseline — CEM over an analytical tabletop model with hand-engineered costs. Reads
   simulator state (it is a baseline, not a learned planner).
 - `oracle`: CEM over copies of the true simulator with the MPC costs. Reads simulator state; an UPPER BOUND
@@ -137,7 +138,7 @@ class MPCConfig(StrictModel):
 class PlannerConfig(StrictModel):
     """Which planner, and its settings. `cem` and `objective` serve the learned planners; `mpc` the baselines."""
 
-    kind: PlannerKind = "hierarchical"
+    kind: PlannerKind = Field("hierarchical", description="left unset in an experiment spec, flat when its model has one level")
     cem: CEMConfig = Field(default_factory=CEMConfig)
     objective: ObjectiveConfig = Field(default_factory=ObjectiveConfig)
     mpc: MPCConfig = Field(default_factory=MPCConfig)

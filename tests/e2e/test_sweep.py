@@ -12,7 +12,7 @@ import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
 from service.api.main import create_app
-from service.tables import Artifact
+from service.tables import Artifact, Job
 from service.jobs.scheduler import Scheduler
 from service.settings import SchedulerConfig
 from service.jobs.states import JobStatus, RunStatus, Stage
@@ -100,12 +100,20 @@ def test_a_sweep_goes_through_the_api_queue_scheduler_and_ray(local_ray, service
 
 
 def test_a_stage_that_refuses_its_input_fails_once_and_fails_its_run(local_ray, service):
-    """A one-level model cannot be planned hierarchically: the evaluation raises a ValueError, which
-    no retry can fix, so the job fails at its first attempt (what ran before it is kept)."""
+    """A stage that refuses its input raises a ValueError, which no retry can fix, so the job fails at
+    its first attempt (what ran before it is kept). Submission refuses a one-level model planned
+    hierarchically, so the evaluate job is edited into one here, as a job stored before that check was."""
     scheduler = Scheduler(service.db, service.settings, SchedulerConfig(worker_id="e2e-refused"))
-    text = sweep_yaml("refused", model={"preset": "nano", "levels": 1}, planner={"kind": "hierarchical"})
+    text = sweep_yaml("refused", model={"preset": "nano", "levels": 1}, planner={"kind": "flat"})
     with TestClient(create_app(service.settings, services=[scheduler], db=service.db)) as client:
+        hierarchical = sweep_yaml("refused", model={"preset": "nano", "levels": 1}, planner={"kind": "hierarchical"})
+        refused = client.post("/sweeps", content=hierarchical, headers={**service.headers, **YAML})
+        assert refused.status_code == 422 and "planner.kind='hierarchical'" in refused.text
         sweep_id = submit(client, service, text)
+        [evaluate] = [j for j in service.jobs(sweep_id) if j.stage == Stage.evaluate]
+        payload = {**evaluate.payload, "planner": {**evaluate.payload["planner"], "kind": "hierarchical"}}
+        with service.db.write() as session:
+            session.execute(sa.update(Job).where(Job.id == evaluate.id).values(payload=payload))
         assert scheduler.run_until_idle(SWEEP_TIMEOUT_S)
     by_stage = {j.stage: j for j in service.jobs(sweep_id)}
     assert by_stage[Stage.collect].status == by_stage[Stage.train].status == JobStatus.succeeded

@@ -104,9 +104,9 @@ def test_sweep_expands_grid_times_seeds_applying_the_grid_to_the_spec_as_written
 def test_grid_over_levels_and_ablation_flags():
     sweep = SweepSpec(name="s", base={"task": "reach"},
                       grid={"model.levels": [1, 2], "ablations.no_var_reg": [False, True]})
-    specs = [s for s, _ in sweep.expand()]
-    assert [(s.model.levels, len(s.model.latent_dims), s.ablations.no_var_reg) for s in specs] == [
-        (1, 1, False), (1, 1, True), (2, 2, False), (2, 2, True)]
+    specs = [s for s, _ in sweep.expand()]  # the planner, left unset, follows each cell's model
+    assert [(s.model.levels, len(s.model.latent_dims), s.ablations.no_var_reg, s.planner.kind) for s in specs] == [
+        (1, 1, False, "flat"), (1, 1, True, "flat"), (2, 2, False, "hierarchical"), (2, 2, True, "hierarchical")]
 
 
 def test_grid_over_a_shared_field_moves_everything_that_follows_it():
@@ -161,3 +161,21 @@ def test_malformed_documents_are_refused(text, fmt, message):
     with pytest.raises(SpecError, match=message) as info:
         parse_document(text, fmt)
     assert info.value.loc[0] == "body"
+
+
+@pytest.mark.parametrize(("base", "built"), [
+    ({"model": {"levels": 1}}, "model.levels is 1"),
+    ({"ablations": {"no_level2": True}}, "ablations.no_level2 builds level 1 only"),
+])
+def test_a_hierarchical_planner_on_a_one_level_model_is_refused_at_submission(base, built):
+    with pytest.raises(ValidationError, match=rf"planner\.kind='hierarchical'.*{built}.*planner\.kind='flat'"):
+        ExperimentSpec.model_validate({"task": "push", "planner": {"kind": "hierarchical"}, **base})
+    ExperimentSpec.model_validate({"task": "push", "planner": {"kind": "flat"}, **base})  # flat plans it
+    unset = ExperimentSpec.model_validate({"task": "push", "planner": {"device": "cpu"}, **base})
+    assert unset.planner.kind == "flat" and ExperimentSpec.model_validate(unset.model_dump(mode="json")) == unset
+
+
+def test_a_grid_over_levels_planned_hierarchically_names_the_one_level_value():
+    with pytest.raises(ValidationError, match=r"model\.levels\[0\] = 1: .*planner\.kind='hierarchical'"):
+        SweepSpec(name="s", base={"task": "reach", "planner": {"kind": "hierarchical"}},
+                  grid={"model.levels": [1, 2]})
