@@ -84,9 +84,10 @@ def iterations_to_threshold(successes: Sequence[float], threshold: float) -> int
 
 
 
-def collapse_verdict(run: RunFacts) -> str:
+def collapse_verdict(run: RunFacts, reference_rank: float | None = None) -> str:
     """The collapse detector's verdict on a run's model: its latest `collapsed` metric, else the train
-    job's result."""
+    job's result; beside it the run's RankMe and, given the full model's, its share of that one (a partial
+    collapse that the detector, looking for near-constant embeddings, lets pass)."""
     flag = run.metrics.get(COLLAPSED_METRIC)
     if flag is None:
         train = run.jobs.get(Stage.train)
@@ -95,14 +96,24 @@ def collapse_verdict(run: RunFacts) -> str:
         return f"seed {run.seed}: {NOT_RECORDED}"
     verdict = "collapsed" if flag >= 0.5 else "no collapse"
     rank = run.metrics.get(RANK_METRIC)
-    return f"seed {run.seed}: {verdict}" + (f" (RankMe {rank:.3g})" if rank is not None else "")
+    if rank is None:
+        return f"seed {run.seed}: {verdict}"
+    share = f", {rank / reference_rank:.0%} of the full model's {reference_rank:.3g}" if reference_rank else ""
+    return f"seed {run.seed}: {verdict} (RankMe {rank:.3g}{share})"
 
 
-def _ours(table: paper.PaperTable, column: str, cell: Cell, every: Sequence[RunFacts]) -> Stat | float | int | str | None:
+def reference_rank(cells: Sequence[Cell]) -> float | None:
+    """The mean RankMe of the finished runs of these cells (the full model's, in the ablation table)."""
+    ranks = [r.metrics[RANK_METRIC] for c in cells for r in c.done if RANK_METRIC in r.metrics]
+    return statistics.fmean(ranks) if ranks else None
+
+
+def _ours(table: paper.PaperTable, column: str, cell: Cell, every: Sequence[RunFacts],
+          full_rank: float | None = None) -> Stat | float | int | str | None:
     done = cell.done
     successes = [r.success for r in done]
     if column == paper.COLLAPSE:
-        return "; ".join(collapse_verdict(r) for r in cell.by_seed)
+        return "; ".join(collapse_verdict(r, full_rank) for r in cell.by_seed)
     if not done:
         return "no run finished"
     if column == paper.SUCCESS:
@@ -130,13 +141,15 @@ def _ours(table: paper.PaperTable, column: str, cell: Cell, every: Sequence[RunF
 def compare(table: paper.PaperTable, cells: Sequence[Cell], every: Sequence[RunFacts]) -> ComparedTable:
     """The paper's table with our matching cells beside each row (`paper_tables` module doc)."""
     ours_columns = table.columns + table.ours_only
+    matched_by_row = [[c for c in cells if matches(prow.match, c.first)] for prow in table.rows]
+    # the ablation table's first row is the full model: every other row's RankMe is also given as a share of its
+    full_rank = reference_rank(matched_by_row[0]) if paper.COLLAPSE in ours_columns else None
     rows = []
-    for prow in table.rows:
-        matched = [c for c in cells if matches(prow.match, c.first)]
+    for index, (prow, matched) in enumerate(zip(table.rows, matched_by_row, strict=True)):
         if not matched:
             rows.append(TableRow(prow.label, "", prow.values, {c: NOT_RUN for c in ours_columns}, None, False))
         for cell in matched:
-            ours = {column: _ours(table, column, cell, every) for column in ours_columns}
+            ours = {column: _ours(table, column, cell, every, full_rank if index else None) for column in ours_columns}
             rows.append(TableRow(prow.label, cell_label(cell.first.spec), prow.values, ours, provenance(cell.runs),
                                  True, pending=len(cell.by_seed) - len(cell.done)))
     percent = tuple(c for c in table.columns if c == paper.SUCCESS)

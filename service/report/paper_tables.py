@@ -199,7 +199,9 @@ TABLE_V = PaperTable(
         _ablation("No horizon embedding", "no_horizon_embedding", 63, "Temporal ambiguity"),
     ),
     notes=("Rows in the paper's order, each one `ablations` flag of the spec (full data); the collapse "
-           "detector's verdict (`hjepa_core.training.collapse`) is given for every run.",),
+           "detector's verdict (`hjepa_core.training.collapse`) is given for every run.",
+           "Beside each ablated run's RankMe, its share of the full model's mean RankMe: the detector looks for "
+           "near-constant embeddings (§XIII-B) and lets a partial collapse pass, which this share shows.",),
     paper_only=(COMMENT,),
     ours_only=(COLLAPSE,),
 )

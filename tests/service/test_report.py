@@ -129,7 +129,7 @@ def study(client, members, db, settings):  # noqa: F811 - the fixture imported a
             spec, seed = specs[run_id], rows[run_id].seed
             ablated = spec["ablations"]["no_var_reg"]
             finish(session, run_id, {"success_rate": (ABLATED_SUCCESS if ablated else FULL_SUCCESS)[seed],
-                                     "params": 4e5, "trajectories": TRAJECTORIES,
+                                     "params": 4e5, "trajectories": TRAJECTORIES, "rankme_l1": 6.0 if ablated else 20.0 + seed,
                                      "collapsed": float(ablated and seed == 1)})
         time_jobs(session, push.run_ids)
         # the hierarchical push run of seed 2 (the best) has a rollout GIF in its evaluation artifact
@@ -204,10 +204,14 @@ def test_the_report_shows_the_stored_numbers_beside_the_papers(db, settings, stu
     assert [r.label for r in table_v.rows] == [r.label for r in paper_tables.TABLE_V.rows]
     [no_var] = _rows(report, "V", "No variance regularizer")
     assert no_var.ours[paper_tables.SUCCESS].mean == pytest.approx(statistics.fmean(ABLATED_SUCCESS))
-    assert no_var.ours[paper_tables.COLLAPSE] == "seed 0: no collapse; seed 1: collapsed"
+    # beside RankMe its share of the full model's mean (the full row's seeds 0-2: RankMe 20, 21, 22)
+    full_rank = 21.0
+    assert no_var.ours[paper_tables.COLLAPSE] == (f"seed 0: no collapse (RankMe 6, {6 / full_rank:.0%} of the full "
+                                                  f"model's {full_rank:.3g}); seed 1: collapsed (RankMe 6, "
+                                                  f"{6 / full_rank:.0%} of the full model's {full_rank:.3g})")
     assert no_var.paper[paper_tables.COMMENT] == "Collapse observed in some runs"
     [full] = _rows(report, "V", "Full H-JEPA")
-    assert "seed 2: no collapse (RankMe 22)" in full.ours[paper_tables.COLLAPSE]
+    assert "seed 2: no collapse (RankMe 22)" in full.ours[paper_tables.COLLAPSE]  # the reference: no share
 
     # the stored fit: its estimates as stored, a plot per factor, alpha_L unidentified and why
     [fit] = report.fits
