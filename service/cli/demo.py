@@ -246,12 +246,17 @@ def show_results(ctx: DemoContext) -> None:
           f" plain `hjepa models` counts them at 64x64 pixels)")
 
 
+def fit_task(ctx: DemoContext) -> str:
+    """The task whose runs the demo's fit is over: the first sweep's (Eq. 15 fits one task)."""
+    return ctx.sweeps[0].spec.base.task
+
+
 def fit_scaling(ctx: DemoContext) -> None:
     """Eq. 15 over the demo's runs of the first sweep's task, fitted by the service (`POST /fits`, stored
     and logged to MLflow like any fit): y = 1 - success, factors P, D, L, weights from the episodes."""
     from service.client import ApiError, FitFailed, format_detail
 
-    task = ctx.sweeps[0].spec.base.task  # the fit is over one task's runs
+    task = fit_task(ctx)
     rows = [r for r in ctx.rows if r.task == task and r.success is not None]
     print(f"\nscaling fit (Eq. 15) over {len(rows)} finished {task} runs, factors {', '.join(FIT_FACTORS)}:")
     if rows and len({r.success for r in rows}) == 1:  # the fitter would fit numerical noise
@@ -320,6 +325,9 @@ def show_next_steps(ctx: DemoContext) -> None:
     print(f"    HJEPA_DATA_DIR={data_dir} hjepa serve")
     print(f"    export HJEPA_TOKEN=$(cat {data_dir / TOKEN_FILE})")
     print(f"    hjepa sweeps ; hjepa runs --sweep {first} --columns id,model.preset,data.fraction,success_rate")
+    if ctx.sweep_ids:
+        sweeps = " ".join(str(i) for i in ctx.sweep_ids)
+        print(f"    hjepa fit {sweeps} --spec task={fit_task(ctx)}   # Eq. 15 across the demo's sweeps, as above")
     print("  run your own sweep the same way (examples/demo_sweep.yaml is a template):")
     print("    hjepa demo --sweep MY_SWEEP.yaml")
     print(f"demo finished in {time.monotonic() - ctx.started:.0f} s")

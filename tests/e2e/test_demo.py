@@ -66,7 +66,7 @@ def test_the_demo_runs_sweeps_through_the_service_and_fits_the_scaling_law(tmp_p
     assert token_file.stat().st_mode & 0o777 == 0o600
     next_steps = out.split("next steps")[1]
     for command in (f"HJEPA_DATA_DIR={(tmp_path / 'data').resolve()} hjepa serve", f"export HJEPA_TOKEN=$(cat {token_file})",
-                    "hjepa runs --sweep 1 --columns", "hjepa demo --sweep MY_SWEEP.yaml"):
+                    "hjepa runs --sweep 1 --columns", "hjepa fit 1 2 --spec task=reach", "hjepa demo --sweep MY_SWEEP.yaml"):
         assert command in next_steps, command
 
     # MLflow: both sweeps' experiments carry the demo's study, list the fit across them, and the last
