@@ -97,6 +97,8 @@ class ExperimentSpec(StrictModel):
         if not isinstance(data, dict):
             return data
         data = dict(data)
+        if isinstance(data.get("planner"), PlannerConfig):  # the caller's object, maybe shared by other specs:
+            data["planner"] = data["planner"].model_copy()  # a copy, which `_planner_fits_the_model` may change
         for (section, name), source in DERIVED_FIELDS.items():
             value = _source_value(data, source)
             if source == ("task",) and value not in get_args(TaskName):
@@ -119,7 +121,7 @@ class ExperimentSpec(StrictModel):
         if self.planner.kind != "hierarchical" or self.ablations.levels(self.model) >= 2:
             return self
         if "kind" not in self.planner.model_fields_set:
-            self.planner.kind = "flat"
+            self.planner.kind = "flat"  # this spec's own copy (`_derive_shared_fields`)
             return self
         built = "ablations.no_level2 builds level 1 only" if self.ablations.no_level2 else "model.levels is 1"
         raise ValueError(f"planner.kind='hierarchical' needs a model with two or more levels and {built}: "

@@ -142,7 +142,7 @@ def compare(table: paper.PaperTable, cells: Sequence[Cell], every: Sequence[RunF
     """The paper's table with our matching cells beside each row (`paper_tables` module doc)."""
     ours_columns = table.columns + table.ours_only
     matched_by_row = [[c for c in cells if matches(prow.match, c.first)] for prow in table.rows]
-    # the ablation table's first row is the full model: every other row's RankMe is also given as a share of its
+    # the ablation table's first row is the full model: every other row's RankMe is also given as a share of its RankMe
     full_rank = reference_rank(matched_by_row[0]) if paper.COLLAPSE in ours_columns else None
     rows = []
     for index, (prow, matched) in enumerate(zip(table.rows, matched_by_row, strict=True)):

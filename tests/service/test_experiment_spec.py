@@ -179,3 +179,12 @@ def test_a_grid_over_levels_planned_hierarchically_names_the_one_level_value():
     with pytest.raises(ValidationError, match=r"model\.levels\[0\] = 1: .*planner\.kind='hierarchical'"):
         SweepSpec(name="s", base={"task": "reach", "planner": {"kind": "hierarchical"}},
                   grid={"model.levels": [1, 2]})
+
+
+def test_following_the_model_leaves_a_shared_planner_config_alone():
+    from hjepa_core.configs.planner import PlannerConfig
+
+    shared = PlannerConfig(device="cpu")  # kind unset
+    one_level = ExperimentSpec(task="reach", model={"levels": 1}, planner=shared)
+    two_levels = ExperimentSpec(task="reach", planner=shared)
+    assert (one_level.planner.kind, two_levels.planner.kind, shared.kind) == ("flat", "hierarchical", "hierarchical")
