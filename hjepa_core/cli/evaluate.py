@@ -3,10 +3,12 @@
     hjepa evaluate --planner mpc --task push --episodes 20 --seeds 0 1 2 3 4
     hjepa evaluate --checkpoint runs/x/final.pt --planner hierarchical --seeds 0 1 2 3 4 --media-dir media/
     hjepa evaluate --config eval.yaml [--checkpoint CKPT]      # an EvalSpec as YAML (flags override it)
+    hjepa evaluate --checkpoint runs/x/final.pt --split validation --seeds 1 --episodes 40   # for tuning
 
 With a checkpoint, the env's task, observation mode and image size default to the checkpoint's. Each run
-seed s evaluates episodes with seeds evaluation_seed(s, i) (never a training seed); with several seeds the
-last lines give each metric's mean and σ across seeds. The last line is one JSON object.
+seed s evaluates episodes with seeds evaluation_seed(s, i) (never a training seed), or with `--split validation`
+validation_run_seed(s, i), the range to tune on (disjoint from both); with several seeds the last lines give
+each metric's mean and σ across seeds. The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
-from hjepa_core.configs.evaluation import EvalSpec
+from hjepa_core.configs.evaluation import EvalSpec, Split
 from hjepa_core.configs.planner import LEARNED_KINDS, PlannerKind
 from hjepa_core.devices import resolve_device
 from hjepa_core.evaluation.evaluate import evaluate_model, load_checkpoint
@@ -40,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, help="episodes per seed (EvalConfig.episodes, default 20)")
     parser.add_argument("--media-episodes", type=int, help="GIFs per seed (EvalConfig.media_episodes)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="run seeds (default: the spec's, 0)")
+    parser.add_argument("--split", choices=list(Split.__args__), help="episode seeds: evaluation (the default, "
+                        "what is reported) or validation (what is tuned on)")
     parser.add_argument("--config", type=Path, help="an EvalSpec YAML/JSON file; flags override its fields")
     parser.add_argument("--media-dir", type=Path, help="write rollout GIFs here (in state mode the camera is "
                         "rendered for them, never for the planner)")
@@ -82,6 +86,8 @@ def spec_from_args(args: argparse.Namespace, model: Any | None) -> EvalSpec:
     for flag in ("episodes", "media_episodes"):
         if getattr(args, flag) is not None:
             evaluation[flag] = getattr(args, flag)
+    if args.split is not None:
+        data["split"] = args.split
     return EvalSpec.model_validate({**data, "env": env, "planner": planner, "evaluation": evaluation})
 
 
@@ -103,16 +109,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"hjepa evaluate: {err}", file=sys.stderr)
         return 2
     seeds = args.seeds if args.seeds is not None else [spec.seed]
+    try:  # every seed's spec first, so a seed out of its split's range fails before any episode runs
+        seed_specs = {seed: EvalSpec.model_validate({**spec.model_dump(), "seed": seed}) for seed in seeds}
+    except ValidationError as err:
+        print(f"hjepa evaluate: {err}", file=sys.stderr)
+        return 2
     reads = "reads simulator state" if spec.planner.reads_state else "observations only"
     print(f"evaluating planner={spec.planner.kind} ({reads}) on {spec.env.task} [{spec.env.obs_mode}], "
-          f"{spec.evaluation.episodes} episodes x seeds {seeds}", flush=True)
+          f"{spec.evaluation.episodes} {spec.split} episodes x seeds {seeds}", flush=True)
     per_seed: dict[int, dict[str, float]] = {}
     last: dict[str, Any] = {}
-    for seed in seeds:
+    for seed, seed_spec in seed_specs.items():
         logger = JsonlLogger(args.log) if args.log else None
         media = args.media_dir / f"seed_{seed}" if args.media_dir else None
         try:
-            seed_spec = EvalSpec.model_validate({**spec.model_dump(), "seed": seed})
             last = evaluate_model(seed_spec, model, logger, media)
         except (ValueError, ValidationError) as err:
             print(f"hjepa evaluate: {err}", file=sys.stderr)
@@ -120,7 +130,8 @@ def run(args: argparse.Namespace) -> int:
         per_seed[seed] = _numeric(last)
         print(f"seed {seed}: success {last['success_rate']:.2f} (ever {last['ever_success_rate']:.2f}), "
               f"final distance {last['final_distance_mean']:.3f} m, {last['plan_ms_per_action']:.1f} ms/action", flush=True)
-    summary: dict[str, Any] = {"planner": spec.planner.kind, "task": spec.env.task, "reads_state": spec.planner.reads_state,
+    summary: dict[str, Any] = {"planner": spec.planner.kind, "task": spec.env.task, "split": spec.split,
+                               "reads_state": spec.planner.reads_state,
                                "upper_bound": bool(last.get("upper_bound")), "episodes_per_seed": spec.evaluation.episodes}
     if model is not None:
         summary.update(checkpoint=str(args.checkpoint), checkpoint_task=last.get("checkpoint_task"),

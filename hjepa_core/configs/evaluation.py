@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import Field, ValidationInfo, field_validator
+from pydantic import Field, ValidationInfo, field_validator, model_serializer, model_validator
 
 from hjepa_core.configs.base import StrictModel
 from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.planner import PlannerConfig
-from hjepa_core.configs.seeds import MAX_EPISODES, MAX_RUN_SEED
+from hjepa_core.configs.seeds import (
+    MAX_EPISODES,
+    MAX_RUN_SEED,
+    MAX_VALIDATION_RUN_SEED,
+    VALIDATION_EPISODES_PER_RUN_SEED,
+    evaluation_seed,
+    validation_run_seed,
+)
+
+Split = Literal["evaluation", "validation"]
 
 
 class ProbeConfig(StrictModel):
@@ -76,9 +85,36 @@ class EvalSpec(StrictModel):
     """What the evaluate stage needs besides a checkpoint: the task, the planner, the protocol, the run seed.
 
     Episode i resets the env with `evaluation_seed(seed, i)`, disjoint from every training trajectory seed.
+    On the validation split (`split: validation`, for tuning; never set by an experiment, whose runs are
+    always measured on evaluation seeds) it resets with `validation_run_seed(seed, i)` instead.
     """
 
     env: EnvConfig
     planner: PlannerConfig = Field(default_factory=PlannerConfig)
     evaluation: EvalConfig = Field(default_factory=EvalConfig)
     seed: int = Field(0, ge=0, le=MAX_RUN_SEED)
+    split: Split = Field("evaluation", description="the episode seeds: `evaluation` (reported) or `validation` (tuning)")
+
+    @model_validator(mode="after")
+    def _fits_the_validation_range(self) -> EvalSpec:
+        if self.split == "validation":
+            if self.seed > MAX_VALIDATION_RUN_SEED:
+                raise ValueError(f"seed: a validation run seed must be in [0, {MAX_VALIDATION_RUN_SEED}], got {self.seed}")
+            if self.evaluation.episodes > VALIDATION_EPISODES_PER_RUN_SEED:
+                raise ValueError(f"evaluation.episodes: a validation run seed has {VALIDATION_EPISODES_PER_RUN_SEED} "
+                                 f"episodes, got {self.evaluation.episodes}")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _dump_without_the_default_split(self, handler: Any) -> dict[str, Any]:
+        # The evaluation split dumps as before the field existed, so stored evaluate jobs keep their keys.
+        dump = handler(self)
+        if dump.get("split") == "evaluation":
+            del dump["split"]
+        return dump
+
+    def episode_seed(self, episode: int) -> int:
+        """The env seed of episode `episode` (also the planner's seed for it)."""
+        if self.split == "validation":
+            return validation_run_seed(self.seed, episode)
+        return evaluation_seed(self.seed, episode)

@@ -6,7 +6,9 @@ Collection trajectory i of a dataset with data seed s resets its env with
 disjoint by construction, so no evaluation episode replays a training trajectory.
 Validation episodes (tuning, and the energy-landscape probe that guides it) use
 `validation_seed(episode)`, in the top of [2**31, 2**32) above every evaluation seed: disjoint
-from both, so nothing is tuned on an evaluation episode.
+from both, so nothing is tuned on an evaluation episode. A closed-loop run on the validation split
+(`hjepa evaluate --split validation`) plays episode i of run seed s on
+`validation_run_seed(s, i)` = `validation_seed(1000 s + i)`: each run seed owns a block of 1,000.
 """
 
 from __future__ import annotations
@@ -42,3 +44,16 @@ def validation_seed(episode: int) -> int:
     if not 0 <= episode < MAX_VALIDATION_EPISODES:
         raise ValueError(f"validation episode index must be in [0, {MAX_VALIDATION_EPISODES}), got {episode}")
     return VALIDATION_SEED_BASE + episode
+
+
+VALIDATION_EPISODES_PER_RUN_SEED = 1000  # a validation run seed's block of episodes
+MAX_VALIDATION_RUN_SEED = MAX_VALIDATION_EPISODES // VALIDATION_EPISODES_PER_RUN_SEED - 1
+
+
+def validation_run_seed(run_seed: int, episode: int) -> int:
+    """Episode `episode` of a closed-loop run on the validation split with run seed `run_seed`."""
+    if not 0 <= run_seed <= MAX_VALIDATION_RUN_SEED:
+        raise ValueError(f"validation run seed must be in [0, {MAX_VALIDATION_RUN_SEED}], got {run_seed}")
+    if not 0 <= episode < VALIDATION_EPISODES_PER_RUN_SEED:
+        raise ValueError(f"validation episode index must be in [0, {VALIDATION_EPISODES_PER_RUN_SEED}), got {episode}")
+    return validation_seed(run_seed * VALIDATION_EPISODES_PER_RUN_SEED + episode)

@@ -1,8 +1,9 @@
 """The evaluate stage: closed-loop episodes of one planner on one task, and their metrics.
 
 `evaluate(spec, checkpoint)` is pure in its inputs: episode i resets the env with
-`evaluation_seed(spec.seed, i)` (disjoint from every training trajectory seed) and seeds the planner with
-the same number, so the same spec, checkpoint and seed give the same metrics on CPU (planning times aside).
+`spec.episode_seed(i)`: `evaluation_seed(spec.seed, i)`, disjoint from every training trajectory seed, or
+on the validation split `validation_run_seed(spec.seed, i)`. It seeds the planner with the same number,
+so the same spec, checkpoint and seed give the same metrics on CPU (planning times aside).
 
 The result says which planner read simulator state (`reads_state`: the MPC baseline and the oracle do; the
 learned planners never can, see `episode.py`) and whether it is an upper bound (the oracle).
@@ -19,7 +20,6 @@ import numpy as np
 import torch
 
 from hjepa_core.configs.evaluation import EvalSpec
-from hjepa_core.configs.seeds import evaluation_seed
 from hjepa_core.devices import resolve_device as checkpoint_device  # where a loaded checkpoint runs
 from hjepa_core.envs import make_env
 from hjepa_core.envs.tabletop import ACTION_DIM, STATE_DIM
@@ -148,7 +148,7 @@ def _evaluate_model(spec: EvalSpec, model: Any | None, logger: MetricLogger | No
     result["upper_bound"] = float(bool(getattr(planner, "upper_bound", False)))
     if isinstance(planner, ObservationPlanner) and not planner.reads_state and min(cfg.diversity_goals, len(logs)) >= 2:
         goals = [log.goal for log in logs[: cfg.diversity_goals]]
-        firsts = goal_conditioned_first_actions(planner, logs[0].observations[0], goals, evaluation_seed(spec.seed, 0))
+        firsts = goal_conditioned_first_actions(planner, logs[0].observations[0], goals, spec.episode_seed(0))
         result["plan_diversity"] = plan_diversity(firsts)
     if wants_windows:
         batch = episode_windows(logs, model.frame_stack, max(cfg.prediction_horizons), cfg.prediction_windows, spec.seed)
@@ -160,7 +160,7 @@ def _evaluate_model(spec: EvalSpec, model: Any | None, logger: MetricLogger | No
     if media_dir is not None:
         write_media(logs[: cfg.media_episodes], model, Path(media_dir), spec, logger)
 
-    result.update(planner=spec.planner.kind, task=spec.env.task, seed=spec.seed, episode_seeds=[log.seed for log in logs])
+    result.update(planner=spec.planner.kind, task=spec.env.task, seed=spec.seed, split=spec.split, episode_seeds=[log.seed for log in logs])
     if model is not None:
         metadata = getattr(model, "metadata", None) or {}
         # may differ from the task (the paper reuses models), or name several: "reach+push" for a mixed collection
@@ -171,12 +171,12 @@ def _evaluate_model(spec: EvalSpec, model: Any | None, logger: MetricLogger | No
 
 
 def run_episodes(spec: EvalSpec, planner: Any, logger: MetricLogger, record: Any) -> list[EpisodeLog]:
-    """Episode i on seed evaluation_seed(spec.seed, i); `record(i)` says whether to keep its observations."""
+    """Episode i on seed spec.episode_seed(i); `record(i)` says whether to keep its observations."""
     env = make_env(spec.env)
     logs = []
     try:
         for i in range(spec.evaluation.episodes):
-            log = run_episode(env, planner, evaluation_seed(spec.seed, i), record=record(i),
+            log = run_episode(env, planner, spec.episode_seed(i), record=record(i),
                               media=i < spec.evaluation.media_episodes)
             logs.append(log)
             final, ever = episode_success(log, spec.evaluation.success_threshold_m)

@@ -10,7 +10,14 @@ import torch
 from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.evaluation import EvalConfig, EvalSpec, ProbeConfig
 from hjepa_core.configs.planner import PlannerConfig
-from hjepa_core.configs.seeds import EVALUATION_SEED_BASE, evaluation_seed, trajectory_seed
+from hjepa_core.configs.seeds import (
+    EVALUATION_SEED_BASE,
+    MAX_VALIDATION_RUN_SEED,
+    evaluation_seed,
+    trajectory_seed,
+    validation_run_seed,
+    validation_seed,
+)
 from hjepa_core.envs import make_env
 from hjepa_core.evaluation.episode import EpisodeLog, FrameBuffer, run_episode
 from hjepa_core.evaluation.evaluate import check_model_fits, evaluate, evaluate_model, torch_threads
@@ -226,6 +233,28 @@ def test_evaluate_a_baseline_end_to_end_deterministically():
     assert {k: v for k, v in first.items() if k not in timing} == {k: v for k, v in again.items() if k not in timing}
 
 
+def test_the_validation_split_plays_its_own_episodes_and_leaves_the_evaluation_spec_unchanged():
+    spec = EvalSpec(env=REACH, planner=PlannerConfig(kind="mpc"), evaluation=EvalConfig(episodes=2, media_episodes=0),
+                    seed=1, split="validation")
+    result = evaluate(spec)
+    assert result["split"] == "validation"
+    assert result["episode_seeds"] == [validation_run_seed(1, i) for i in range(2)] == [validation_seed(1000), validation_seed(1001)]
+    reported = evaluate(spec.model_copy(update={"split": "evaluation"}))
+    assert not set(result["episode_seeds"]) & set(reported["episode_seeds"])  # disjoint from the evaluation seeds
+    assert reported["split"] == "evaluation"
+    # The default split dumps as before the field existed: stored evaluate jobs keep their keys.
+    assert "split" not in EvalSpec(env=REACH).model_dump()
+    assert EvalSpec.model_validate(spec.model_dump()) == spec
+
+
+@pytest.mark.parametrize(("update", "field"), [({"seed": MAX_VALIDATION_RUN_SEED + 1}, "seed"),
+                                               ({"evaluation": {"episodes": 1001}}, "evaluation.episodes")])
+def test_a_validation_run_outside_its_range_names_the_field(update, field):
+    with pytest.raises(ValueError, match=field):
+        EvalSpec.model_validate({"env": REACH.model_dump(), "split": "validation", **update})
+    EvalSpec.model_validate({"env": REACH.model_dump(), **update})  # the evaluation split has room for both
+
+
 def test_evaluate_a_learned_planner_with_media_and_held_out_prediction_error(tmp_path):
     env = REACH.model_copy(update={"obs_mode": "pixels", "image_size": 32, "episode_steps": 20})
     model = KinematicDouble(env, levels=2, frame_stack=2)
@@ -351,6 +380,10 @@ def test_cli_rejects_bad_input_naming_the_field(checkpoint, capsys):
     assert "obs_mode" in capsys.readouterr().err
     assert main(["evaluate", "--planner", "mpc", "--task", "reach", "--episodes", "0"]) == 2
     assert "episodes" in capsys.readouterr().err
+    assert main(["evaluate", "--planner", "mpc", "--task", "reach", "--split", "validation", "--seeds", "0",
+                 str(MAX_VALIDATION_RUN_SEED + 1), "--episodes", "1", "--media-episodes", "0"]) == 2
+    captured = capsys.readouterr()
+    assert "seed: a validation run seed" in captured.err and "seed 0:" not in captured.out  # refused before any episode
 
 
 def test_real_models_that_cannot_plan_here_fail_naming_the_field():
