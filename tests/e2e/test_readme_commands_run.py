@@ -64,6 +64,7 @@ silently.
     hjepa collect --task reach --out data/reach     (the CPU recipe: 1,000 expert trajectories, state)
     hjepa train --dataset data/reach --out runs/reach             (3,000 steps: ~2.5 min)
     hjepa evaluate --checkpoint runs/reach/final.pt --planner hierarchical --seeds 0 1 2 3 4
+    hjepa evaluate --checkpoint runs/reach/final.pt --split validation --seeds 1 --episodes 40
     hjepa evaluate --planner mpc --task push --episodes 20 --seeds 0 1 2 3 4
     hjepa study paper --scale cpu                   (123 runs: submitted, checked, cancelled)
     hjepa study paper --scale paper                 (155 runs: submitted, checked, cancelled)
@@ -418,7 +419,14 @@ def trained(result: Result, live: Live) -> None:
 
 
 def evaluated(result: Result, live: Live) -> None:
-    assert "success_rate_mean" in result.json() and len(re.findall(r"^seed \d: success", result.out, re.M)) == 5
+    summary = result.json()
+    assert "success_rate_mean" in summary and summary["split"] == "evaluation"
+    assert len(re.findall(r"^seed \d: success", result.out, re.M)) == 5
+
+
+def validated(result: Result, live: Live) -> None:
+    summary = result.json()
+    assert summary["split"] == "validation" and summary["seeds"] == [1] and summary["episodes_per_seed"] == 40
 
 
 @dataclass(frozen=True)
@@ -442,6 +450,8 @@ CASES: dict[str, Case] = {
         trained, slow=True, service=False, after=("hjepa collect --task reach --out data/reach",)),
     "hjepa evaluate --checkpoint runs/reach/final.pt --planner hierarchical --seeds 0 1 2 3 4": Case(
         evaluated, slow=True, service=False, after=("hjepa train --dataset data/reach --out runs/reach",)),
+    "hjepa evaluate --checkpoint runs/reach/final.pt --split validation --seeds 1 --episodes 40": Case(
+        validated, slow=True, service=False, after=("hjepa train --dataset data/reach --out runs/reach",)),
     "hjepa evaluate --planner mpc --task push --episodes 20 --seeds 0 1 2 3 4": Case(
         evaluated, slow=True, service=False),
     "hjepa fit --csv my_runs.csv --target success --transform 1-x --factors P,D,L --json": Case(
