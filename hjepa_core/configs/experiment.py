@@ -127,6 +127,15 @@ class ExperimentSpec(StrictModel):
         raise ValueError(f"planner.kind='hierarchical' needs a model with two or more levels and {built}: "
                          "plan it with planner.kind='flat', or leave planner.kind unset to follow the model")
 
+    @model_validator(mode="after")
+    def _proposal_planner_has_a_proposal(self) -> ExperimentSpec:
+        """The proposal planner acts the model's action proposal alone: refused, before anything runs,
+        for a model that will not fit one."""
+        if self.planner.kind == "proposal" and not self.model.action_proposal:
+            raise ValueError("planner.kind='proposal' acts the model's action proposal, and model.action_proposal "
+                             "is off (it defaults on in state mode only): set model.action_proposal: true")
+        return self
+
     def __eq__(self, other: object) -> bool:
         """Equal values are equal specs, however they were written."""
         if not isinstance(other, ExperimentSpec):

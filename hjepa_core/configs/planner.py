@@ -5,6 +5,8 @@
 - `flat`: level-1 CEM toward the final goal embedding (the paper's single-level JEPA planner).
 - `hierarchical`: Algorithm 1 — the upper level(s) propose a sub-goal, level-1 CEM plans toward it. The
   default; an experiment spec that leaves `kind` unset plans a one-level model flat.
+- `proposal`: the model's action proposal alone, toward the final goal: no CEM, no energy. An ablation
+  (models built with `model.action_proposal`): what planning adds to the cloned policy.
 - `mpc`: the manual baseline — CEM over an analytical tabletop model with hand-engineered costs. Reads
   simulator state (it is a baseline, not a learned planner).
 - `oracle`: CEM over copies of the true simulator with the MPC costs. Reads simulator state; an UPPER BOUND
@@ -20,8 +22,8 @@ from pydantic import Field, ValidationInfo, field_validator
 
 from hjepa_core.configs.base import StrictModel
 
-PlannerKind = Literal["flat", "hierarchical", "mpc", "oracle", "random"]
-LEARNED_KINDS: frozenset[str] = frozenset({"flat", "hierarchical"})
+PlannerKind = Literal["flat", "hierarchical", "proposal", "mpc", "oracle", "random"]
+LEARNED_KINDS: frozenset[str] = frozenset({"flat", "hierarchical", "proposal"})
 STATE_READING_KINDS: frozenset[str] = frozenset({"mpc", "oracle"})
 
 

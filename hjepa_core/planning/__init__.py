@@ -1,7 +1,7 @@
 """Planners (paper §III-D, §IV-E, §VII-C, Algorithm 1).
 
-Learned planners (`flat`, `hierarchical`) and the `random` floor see observations only; the baselines
-(`mpc`, and the `oracle` upper bound) read simulator state. `make_planner` builds any of them.
+Learned planners (`flat`, `hierarchical`, and the `proposal` ablation) and the `random` floor see
+observations only; the baselines (`mpc`, and the `oracle` upper bound) read simulator state. `make_planner` builds any of them.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from hjepa_core.planning.mpc import ManualMPC, TabletopModel
 from hjepa_core.planning.objective import latent_distance, planning_objective
 from hjepa_core.planning.observations import ObservationStack
 from hjepa_core.planning.oracle import OraclePlanner
+from hjepa_core.planning.proposal import ProposalPlanner
 from hjepa_core.planning.random_actions import RandomPlanner
 
 
@@ -28,7 +29,8 @@ def make_planner(cfg: PlannerConfig, model: Any | None = None, env: EnvConfig | 
     if cfg.kind in LEARNED_KINDS:
         if model is None:
             raise ValueError(f"planner.kind={cfg.kind!r} needs a checkpoint (a world model)")
-        return HierarchicalPlanner(cfg, model) if cfg.kind == "hierarchical" else FlatPlanner(cfg, model)
+        learned = {"flat": FlatPlanner, "hierarchical": HierarchicalPlanner, "proposal": ProposalPlanner}
+        return learned[cfg.kind](cfg, model)
     if cfg.kind == "random":
         return RandomPlanner(ACTION_DIM, frame_stack=model.frame_stack if model is not None else 1)
     if env is None:
@@ -48,6 +50,7 @@ __all__ = [
     "ManualMPC",
     "ObservationStack",
     "OraclePlanner",
+    "ProposalPlanner",
     "RandomPlanner",
     "TabletopModel",
     "bound_actions",

@@ -14,7 +14,7 @@ from service.report.runs import RunFacts, cell_label, provenance
 
 MEDIA_DIR = "media"  # where the evaluate stage writes its GIFs inside the artifact
 MAX_GIF_BYTES = 8 << 20  # a larger GIF is named, not embedded
-PLANNER_ORDER = ("mpc", "flat", "hierarchical", "random", "oracle")
+PLANNER_ORDER = ("mpc", "flat", "hierarchical", "proposal", "random", "oracle")
 TASK_ORDER = ("reach", "push")
 PROBE_PREFIX = "probe_"
 PROBE_SKIPPED = {"probe_states"}  # a setting, not a figure

@@ -380,6 +380,9 @@ def test_cli_rejects_bad_input_naming_the_field(checkpoint, capsys):
     assert "obs_mode" in capsys.readouterr().err
     assert main(["evaluate", "--planner", "mpc", "--task", "reach", "--episodes", "0"]) == 2
     assert "episodes" in capsys.readouterr().err
+    assert main(["evaluate", "--checkpoint", str(checkpoint), "--planner", "proposal", "--episodes", "1",
+                 "--media-episodes", "0"]) == 2  # a pixel checkpoint fits no action proposal by default
+    assert "planner.kind='proposal'" in capsys.readouterr().err
     assert main(["evaluate", "--planner", "mpc", "--task", "reach", "--split", "validation", "--seeds", "0",
                  str(MAX_VALIDATION_RUN_SEED + 1), "--episodes", "1", "--media-episodes", "0"]) == 2
     captured = capsys.readouterr()

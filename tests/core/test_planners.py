@@ -275,3 +275,30 @@ def test_the_proposal_prior_is_evaluated_at_each_candidates_predicted_states():
     z1 = model.encode(history.batch())
     expected = torch.cat([z1.expand(5, -1)[:, None], model.rollout(z1.expand(5, -1), actions, None)[:, :-1]], 1)
     assert torch.allclose(states, expected)  # z_t, then the candidate's own predictions z_{t+1} ... z_{t+H-1}
+
+
+def test_the_proposal_planner_acts_the_proposal_toward_the_final_goal_without_planning():
+    """planner.kind='proposal': the proposal's own action, exactly (no CEM sample), asked once at the encoded
+    latent with the flat planner's token; nothing is rolled out."""
+    from tests.core.planning_double import ProposalDouble
+
+    model = ProposalDouble(REACH, levels=2)
+    planner = make_planner(PlannerConfig(kind="proposal"), model)
+    env = make_env(REACH)
+    obs, _ = env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 1))
+    planner.reset(_goal_stack(env, model.frame_stack), seed=0)
+    history = ObservationStack.repeat(obs, model.frame_stack)
+    model.calls["proposal_states"] = []
+    model.calls["rollout_subgoal"] = []
+    action = planner.act(history)
+    sign = float(torch.sign(model.lift(planner.goal_z1, 2, target=True)[0, 0]))
+    assert np.array_equal(action, np.array([sign, 0.0, 0.0, 0.0], dtype=np.float32))
+    (states,) = model.calls["proposal_states"]
+    assert torch.equal(states, model.encode(history.batch()))
+    assert model.calls["rollout_subgoal"] == []  # no candidate was rolled out
+    assert planner.name == "proposal" and not planner.reads_state
+
+
+def test_the_proposal_planner_refuses_a_model_without_a_proposal():
+    with pytest.raises(ValueError, match="planner.kind='proposal'.*action proposal"):
+        make_planner(PlannerConfig(kind="proposal"), KinematicDouble(REACH, levels=2))

@@ -379,6 +379,29 @@ def test_a_trained_model_uses_its_actions(tmp_path):
     assert true_error < 0.95 * shuffled_error
 
 
+def test_the_proposal_planner_acts_a_real_fitted_proposal_in_closed_loop(trained):
+    """planner.kind='proposal' on the real final checkpoint: every action is the fitted policy's own output at
+    the episode's encoded latent toward the lifted goal, and a periodic checkpoint (no proposal) is refused."""
+    from hjepa_core.configs.planner import PlannerConfig
+    from hjepa_core.configs.seeds import trajectory_seed
+    from hjepa_core.envs import make_env
+    from hjepa_core.evaluation.episode import run_episode
+    from hjepa_core.planning import ObservationStack, make_planner
+
+    final, _, _ = trained
+    model = load_model(final)
+    assert model.frame_stack == 1  # so each observation alone is the planner's history
+    env = make_env(EnvConfig(task="push", image_size=IMAGE, episode_steps=5))
+    log = run_episode(env, make_planner(PlannerConfig(kind="proposal"), model), seed=trajectory_seed(7, 0), record=True)
+    goal = model.lift(model.encode_goal(ObservationStack.repeat(log.goal, model.frame_stack).batch()), 2, target=True)
+    with torch.no_grad():
+        for obs, action in zip(log.observations, log.actions):
+            expected = model.propose_action(model.encode(ObservationStack.repeat(obs, model.frame_stack).batch()), goal)
+            assert np.allclose(action, expected[0].numpy(), atol=1e-6)
+    with pytest.raises(ValueError, match="planner.kind='proposal'"):
+        make_planner(PlannerConfig(kind="proposal"), load_model(final.parent / "ckpt-0000050.pt"))
+
+
 def test_the_final_checkpoint_carries_a_fitted_action_proposal_and_the_periodic_ones_none(trained):
     final, logger, run_spec = trained
     assert run_spec.model.action_proposal

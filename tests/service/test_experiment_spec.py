@@ -175,6 +175,19 @@ def test_a_hierarchical_planner_on_a_one_level_model_is_refused_at_submission(ba
     assert unset.planner.kind == "flat" and ExperimentSpec.model_validate(unset.model_dump(mode="json")) == unset
 
 
+def test_the_proposal_planner_needs_a_model_that_fits_a_proposal():
+    """planner.kind='proposal' acts the action proposal alone: a learned run (collect, train, evaluate) in
+    state mode, where the proposal is fitted by default; refused, naming the field, where it is not."""
+    spec = ExperimentSpec.model_validate({"task": "push", "planner": {"kind": "proposal"}})
+    assert spec.learned and spec.model.action_proposal
+    assert [s.stage for s in spec.stage_specs(0)] == ["collect", "train", "evaluate"]
+    with pytest.raises(ValidationError, match=r"planner\.kind='proposal'.*model\.action_proposal"):
+        ExperimentSpec.model_validate({"task": "push", "planner": {"kind": "proposal"}, "data": {"obs_mode": "pixels"}})
+    with pytest.raises(ValidationError, match=r"planner\.kind='proposal'.*model\.action_proposal"):
+        ExperimentSpec.model_validate({"task": "push", "planner": {"kind": "proposal"},
+                                       "model": {"action_proposal": False}})
+
+
 def test_a_grid_over_levels_planned_hierarchically_names_the_one_level_value():
     with pytest.raises(ValidationError, match=r"model\.levels\[0\] = 1: .*planner\.kind='hierarchical'"):
         SweepSpec(name="s", base={"task": "reach", "planner": {"kind": "hierarchical"}},

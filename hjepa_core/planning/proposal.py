@@ -1,0 +1,33 @@
+"""Proposal-only planner: the action proposal alone, no CEM and no energy (an ablation of the planners).
+
+It acts pi(z¹_t, c¹) with the flat planner's token, the final goal (`hjepa_core.models.proposal`). Nothing
+is rolled out or scored, so the world model contributes only its encoder. Beside the flat and hierarchical
+planners, which plan around the same proposal, it answers what planning in the world model adds to the
+cloned policy (docs/results.md §18-§19). The energy-landscape probe still scores with the flat planner's
+energy (`sequence_scorer`), the energy this planner ignores.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from hjepa_core.planning.flat import FlatPlanner
+from hjepa_core.planning.observations import ObservationStack
+
+
+class ProposalPlanner(FlatPlanner):
+    name = "proposal"
+
+    def __init__(self, cfg, model) -> None:
+        if getattr(model, "action_proposal", None) is None:
+            raise ValueError(
+                "planner.kind='proposal' acts the model's action proposal, and this checkpoint has none "
+                "(model.action_proposal was off when it was trained)"
+            )
+        super().__init__(cfg, model)
+
+    @torch.inference_mode()
+    def act(self, history: ObservationStack) -> np.ndarray:
+        z1, token, _ = self.prepare(history)
+        return self.model.propose_action(z1, token)[0].cpu().numpy().astype(np.float32)
