@@ -33,7 +33,7 @@ PLANNERS = list(PlannerKind.__args__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, help="a training checkpoint (needed by flat / hierarchical)")
+    parser.add_argument("--checkpoint", type=Path, help="a training checkpoint (needed by flat / hierarchical / proposal)")
     parser.add_argument("--planner", choices=PLANNERS, help="default: hierarchical (flat for a one-level checkpoint), mpc without a checkpoint")
     parser.add_argument("--task", choices=["reach", "push"], help="default: the checkpoint's task")
     parser.add_argument("--obs-mode", choices=["pixels", "state"], help="default: the checkpoint's, else state")

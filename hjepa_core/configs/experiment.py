@@ -131,9 +131,14 @@ class ExperimentSpec(StrictModel):
     def _proposal_planner_has_a_proposal(self) -> ExperimentSpec:
         """The proposal planner acts the model's action proposal alone: refused, before anything runs,
         for a model that will not fit one."""
-        if self.planner.kind == "proposal" and not self.model.action_proposal:
+        if self.planner.kind != "proposal":
+            return self
+        if not self.model.action_proposal:
             raise ValueError("planner.kind='proposal' acts the model's action proposal, and model.action_proposal "
                              "is off (it defaults on in state mode only): set model.action_proposal: true")
+        if self.train.proposal.steps == 0:
+            raise ValueError("planner.kind='proposal' acts the model's action proposal, and train.proposal.steps "
+                             "is 0, which fits none: give it steps")
         return self
 
     def __eq__(self, other: object) -> bool:

@@ -2,7 +2,7 @@
 
 Two kinds of planner, two code paths, chosen by type:
 
-- an `ObservationPlanner` (flat, hierarchical, random) is reset with the goal observation and then sees
+- an `ObservationPlanner` (flat, hierarchical, proposal, random) is reset with the goal observation and then sees
   only `ObservationStack`s of the last k observations. It is never handed the env, and this loop never
   calls `env.sim_state()` for it, so a learned planner cannot read simulator state.
 - a `StatePlanner` (manual MPC, oracle: baselines) is handed `env.sim_state()` every step; the evaluation

@@ -154,7 +154,7 @@ def _evaluate_model(spec: EvalSpec, model: Any | None, logger: MetricLogger | No
         batch = episode_windows(logs, model.frame_stack, max(cfg.prediction_horizons), cfg.prediction_windows, spec.seed)
         batch = {key: value.to(model_device(model)) for key, value in batch.items()}
         result.update(latent_prediction_error(model, batch, cfg.prediction_horizons, spec.planner.objective.distance))
-    if model is not None and cfg.probe.states:
+    if model is not None and cfg.probe.states and getattr(planner, "scores_energy", True):
         result.update(probe_model(model, spec.planner, spec.env, cfg.probe))
     logger.log_metrics({k: float(v) for k, v in result.items()}, step=cfg.episodes)
     if media_dir is not None:

@@ -266,7 +266,8 @@ def at_rest(stack: ObservationStack) -> dict[str, np.ndarray]:
 
 
 def probe_model(model: Any, planner_cfg: PlannerConfig, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict[str, float]:
-    """The probe for the learned planner `planner_cfg.kind` built on `model` (flat or hierarchical)."""
+    """The probe for the learned planner `planner_cfg.kind` built on `model` (flat or hierarchical: the planners
+    that score an energy)."""
     was_training = model.training
     model.eval()
     try:

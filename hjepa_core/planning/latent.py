@@ -50,6 +50,7 @@ class LatentPlanner:
     """Base of the learned planners: subclasses say which conditioning token and target the CEM scores."""
 
     reads_state = False
+    scores_energy = True  # CEM maximises the energy (Eq. 14): what the energy-landscape probe measures
 
     def __init__(self, cfg: PlannerConfig, model: Any) -> None:
         self.cfg = cfg

@@ -3,8 +3,8 @@
 It acts pi(z¹_t, c¹) with the flat planner's token, the final goal (`hjepa_core.models.proposal`). Nothing
 is rolled out or scored, so the world model contributes only its encoder. Beside the flat and hierarchical
 planners, which plan around the same proposal, it answers what planning in the world model adds to the
-cloned policy (docs/results.md §18-§19). The energy-landscape probe still scores with the flat planner's
-energy (`sequence_scorer`), the energy this planner ignores.
+cloned policy (docs/results.md §18-§19). It scores no energy, so an evaluation runs no energy-landscape
+probe for it (`scores_energy`): the model's energy is the flat planner's probe.
 """
 
 from __future__ import annotations
@@ -18,12 +18,14 @@ from hjepa_core.planning.observations import ObservationStack
 
 class ProposalPlanner(FlatPlanner):
     name = "proposal"
+    scores_energy = False
 
     def __init__(self, cfg, model) -> None:
         if getattr(model, "action_proposal", None) is None:
             raise ValueError(
-                "planner.kind='proposal' acts the model's action proposal, and this checkpoint has none "
-                "(model.action_proposal was off when it was trained)"
+                "planner.kind='proposal' acts the model's action proposal, and this checkpoint has none: it was "
+                "trained with model.action_proposal off or train.proposal.steps 0, or it is a periodic checkpoint "
+                "(the proposal is fitted after the last step only), or its run stopped collapsed"
             )
         super().__init__(cfg, model)
 

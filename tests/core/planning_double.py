@@ -79,6 +79,7 @@ class ProposalDouble(KinematicDouble):
 
     def propose_action(self, z1, token):
         self.calls.setdefault("proposal_states", []).append(z1.clone())
+        self.calls.setdefault("proposal_tokens", []).append(token.clone())
         action = torch.zeros(*z1.shape[:-1], self.action_dim)
         action[..., 0] = torch.sign(token[..., 0]).expand(z1.shape[:-1])
         return action

@@ -288,13 +288,15 @@ def test_the_proposal_planner_acts_the_proposal_toward_the_final_goal_without_pl
     obs, _ = env.reset(seed=trajectory_seed(TUNING_DATA_SEED, 1))
     planner.reset(_goal_stack(env, model.frame_stack), seed=0)
     history = ObservationStack.repeat(obs, model.frame_stack)
-    model.calls["proposal_states"] = []
+    model.calls["proposal_states"], model.calls["proposal_tokens"] = [], []
     model.calls["rollout_subgoal"] = []
     action = planner.act(history)
-    sign = float(torch.sign(model.lift(planner.goal_z1, 2, target=True)[0, 0]))
+    goal_token = model.lift(planner.goal_z1, 2, target=True)
+    sign = float(torch.sign(goal_token[0, 0]))
     assert np.array_equal(action, np.array([sign, 0.0, 0.0, 0.0], dtype=np.float32))
-    (states,) = model.calls["proposal_states"]
+    (states,), (token,) = model.calls["proposal_states"], model.calls["proposal_tokens"]
     assert torch.equal(states, model.encode(history.batch()))
+    assert torch.equal(token, goal_token)  # the flat planner's token: the final goal, lifted by the target lifts
     assert model.calls["rollout_subgoal"] == []  # no candidate was rolled out
     assert planner.name == "proposal" and not planner.reads_state
 

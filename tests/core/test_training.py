@@ -398,8 +398,20 @@ def test_the_proposal_planner_acts_a_real_fitted_proposal_in_closed_loop(trained
         for obs, action in zip(log.observations, log.actions):
             expected = model.propose_action(model.encode(ObservationStack.repeat(obs, model.frame_stack).batch()), goal)
             assert np.allclose(action, expected[0].numpy(), atol=1e-6)
-    with pytest.raises(ValueError, match="planner.kind='proposal'"):
+    with pytest.raises(ValueError, match="planner.kind='proposal'.*periodic checkpoint"):
         make_planner(PlannerConfig(kind="proposal"), load_model(final.parent / "ckpt-0000050.pt"))
+    # an evaluation of it runs no energy-landscape probe: it scores no energy (the flat planner's run does)
+    from hjepa_core.configs.evaluation import EvalConfig, EvalSpec, ProbeConfig
+    from hjepa_core.evaluation.evaluate import evaluate_model
+
+    evaluation = EvalConfig(episodes=1, media_episodes=0, diversity_goals=0, prediction_windows=0,
+                            probe=ProbeConfig(states=2))
+    results = {kind: evaluate_model(EvalSpec(env=EnvConfig(task="push", image_size=IMAGE, episode_steps=5),
+                                             planner=PlannerConfig(kind=kind), evaluation=evaluation), model)
+               for kind in ("proposal", "flat")}
+    assert results["proposal"]["planner"] == "proposal"
+    assert not [k for k in results["proposal"] if k.startswith("probe_")]
+    assert "probe_rank_corr" in results["flat"]
 
 
 def test_the_final_checkpoint_carries_a_fitted_action_proposal_and_the_periodic_ones_none(trained):

@@ -186,6 +186,9 @@ def test_the_proposal_planner_needs_a_model_that_fits_a_proposal():
     with pytest.raises(ValidationError, match=r"planner\.kind='proposal'.*model\.action_proposal"):
         ExperimentSpec.model_validate({"task": "push", "planner": {"kind": "proposal"},
                                        "model": {"action_proposal": False}})
+    with pytest.raises(ValidationError, match=r"planner\.kind='proposal'.*train\.proposal\.steps"):
+        ExperimentSpec.model_validate({"task": "push", "planner": {"kind": "proposal"},
+                                       "train": {"proposal": {"steps": 0}}})
 
 
 def test_a_grid_over_levels_planned_hierarchically_names_the_one_level_value():
