@@ -2,7 +2,7 @@
 
 claims_per_s claims one job per call; claims_per_s_batchN claims N per call, as a scheduler
 with N free slots does. Uses a throwaway database (CREATE DATABASE hjepa_bench_<random> on the PostgreSQL at --pg,
-dropped afterwards). Targets (issue 5): post_sweep_1000_runs_s <= 1, get_runs_p99_ms <= 50
+dropped afterwards). The API's performance targets: post_sweep_1000_runs_s <= 1, get_runs_p99_ms <= 50
 with 10,000 runs stored, claims_per_s >= 200 with 4 concurrent claimers.
 """
 

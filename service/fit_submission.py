@@ -1,4 +1,4 @@
-"""A fit asked for through the API: answered in its request, or queued as a job (issue 16 §7).
+"""A fit asked for through the API: answered in its request, or queued as a job (fits as jobs).
 
     submitted = submit_fit(db, settings, user, request, respond_async=False)
     submitted.queued      # False: submitted.fit is the stored fit (201)
@@ -26,8 +26,10 @@ from service.settings import Settings
 from service.tables import User
 
 
-# What one refit of each objective costs, in wls refits. Measured on this 2-core machine: the default
-# fit (1,000 resamples with leave-one-out) of 240 runs took 5.2 s with huber-log against 1.0 s with wls.
+# What one refit of each objective costs, in wls refits: huber-log's refit is a batched L-BFGS search
+# from several starts, heavier than wls's variable-projection solve, so it weighs more in the size
+# rule. The ratio is the measured one of the two objectives' default fits (docs/fitting.md, "Which
+# objective").
 OBJECTIVE_WORK: dict[str, float] = {"wls": 1.0, "huber-log": 5.2}
 
 

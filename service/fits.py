@@ -1,4 +1,4 @@
-"""Scaling-law fits over stored runs (issue 7): pick runs, tabulate them, fit Eq. 15, keep the result.
+"""Scaling-law fits over stored runs: pick runs, tabulate them, fit Eq. 15, keep the result.
 
     request = FitRequest(sweep_id=3)               # 1 - success_rate over P, D, L (Eq. 15)
     stored = create_fit(db, settings, user, request)

@@ -1,4 +1,4 @@
-"""Members' MLflow accounts, made from the service's members (issue 18 §1).
+"""Members' MLflow accounts, made from the service's members.
 
 In both topologies MLflow runs its basic-auth app: the service's account (`HJEPA_MLFLOW_TRACKING_USERNAME`,
 the app's admin) is the only one that writes the sweeps, and every other account reads them

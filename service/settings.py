@@ -73,7 +73,7 @@ class Settings(BaseSettings):
     backoff_base_seconds: float = Field(5.0, ge=0, description="retry delay after attempt a: base * 2**(a-1)")
     backoff_max_seconds: float = Field(600.0, ge=0, description="cap on the retry delay")
 
-    # Fits (issue 16 §7): a fit larger than this is queued and run by a fit worker, not inside its request.
+    # Fits as jobs: a fit larger than this is queued and run by a fit worker, not inside its request.
     # Its lease and attempts are the queue's (lease_seconds, max_attempts).
     fit_sync_max_work: int = Field(500_000, ge=0,
                                    description="largest fit answered inside its request (201), in refits x runs: "

@@ -1,4 +1,4 @@
-"""The next most informative cells of a sweep (issue 17 §3): `GET /sweeps/{id}/suggest`, `hjepa suggest`.
+"""The next most informative cells of a sweep: `GET /sweeps/{id}/suggest`, `hjepa suggest`.
 
     found = suggest_for_sweep(db, sweep_id=3, n=3)
     first = found["suggestions"][0]
@@ -23,7 +23,7 @@ analysis on the fit's bootstrap draws). This module connects it to a stored swee
   those axes, so the cell is run the way the sweep ran its cells). A cell the fit already has runs at
   gets new seeds (after the sweep's largest), since the same seeds would be the same jobs.
 - the cost in CPU-seconds: measured, not modelled from first principles. A stage job's CPU-seconds
-  are what its stage measured it used (`jobs.cpu_s`, issue 17 §4: `hjepa_core.compute`); for a job
+  are what its stage measured it used (`jobs.cpu_s`, compute accounting: `hjepa_core.compute`); for a job
   finished before that was stored, its wall time (finished_at - started_at of the attempt that
   succeeded) times the CPUs it reserved (num_cpus). Either is shared equally among the runs that
   use the job; a run's cost is its train and

@@ -197,7 +197,7 @@ class Job(Base):
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
     started_at: Mapped[datetime | None]
     finished_at: Mapped[datetime | None]
-    # what the stage measured it cost (issue 17 §4, hjepa_core.compute); NULL: not measured (a job
+    # what the stage measured it cost (compute accounting, hjepa_core.compute); NULL: not measured (a job
     # unfinished, or finished before 0003). finished_at - started_at is the last attempt's elapsed time.
     wall_s: Mapped[float | None] = mapped_column(sa.Float(precision=53), comment=COMPUTE_COMMENTS["wall_s"])
     cpu_s: Mapped[float | None] = mapped_column(sa.Float(precision=53), comment=COMPUTE_COMMENTS["cpu_s"])
@@ -273,8 +273,8 @@ class ServiceExperiment(Base):
 
 
 class Fit(Base):
-    """A scaling-law fit (issue 7) over stored runs. A small one is stored `succeeded`, its result
-    with it; a large one is queued (issue 16 §7): `parameters`, `intervals` and `diagnostics` stay
+    """A scaling-law fit (Eq. 15) over stored runs. A small one is stored `succeeded`, its result
+    with it; a large one is queued (fits as jobs): `parameters`, `intervals` and `diagnostics` stay
     NULL, and `pending_table` holds the runs' table, until a fit worker leases it and stores the
     result, or the error, in one transaction (`service.jobs.fit_queue`)."""
 

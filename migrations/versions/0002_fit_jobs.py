@@ -1,4 +1,4 @@
-"""Fits as jobs (issue 16 §7): a fit too large for its request is queued and run by a fit worker.
+"""Fits as jobs: a fit too large for its request is queued and run by a fit worker.
 
 `fits` gains a status (queued, running, succeeded, failed; rows stored before are succeeded), the
 queued fit's input (`pending_table`), its error, and a lease (attempts, worker_id,

@@ -1,4 +1,4 @@
-"""Compute accounting (issue 17 §4): each job keeps what its stage measured it cost.
+"""Compute accounting: each job keeps what its stage measured it cost.
 
 `jobs` gains `wall_s`, `cpu_s` and `gpu_s` (double precision, NULL until a job succeeds with a
 measurement; jobs finished before this revision stay NULL: nothing measured them). The training's

@@ -1,5 +1,5 @@
 """The app factory. `create_app(settings)` wires the database, error handlers, body limit and
-routes; background services (issue 6's Ray scheduler) start and stop with the app.
+routes; background services (the Ray scheduler) start and stop with the app.
 
 The app never creates tables: run the migrations first (`hjepa serve` does, via
 `service.db.upgrade`); `/ready` answers 503 until the schema is at the head revision.

@@ -1,4 +1,4 @@
-"""A per-member limit on reads (issue 18 §4): `HJEPA_OWNER_READS_PER_MINUTE` authenticated GETs, as
+"""A per-member limit on reads: `HJEPA_OWNER_READS_PER_MINUTE` authenticated GETs, as
 a token bucket per member, so one member's polling loop cannot take the API from the others.
 
 The bucket holds up to a minute's worth of reads (a burst, such as a page of `hjepa runs` or a

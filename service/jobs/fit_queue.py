@@ -1,4 +1,4 @@
-"""The durable queue of large fits (issue 16 §7): the `fits` rows themselves, queued by the API and
+"""The durable queue of large fits (fits as jobs): the `fits` rows themselves, queued by the API and
 leased by fit workers (`service.jobs.fit_worker`). Every SQL statement of a queued fit's life runs here.
 
     queue = FitQueue(db, settings)

@@ -1,4 +1,4 @@
-"""The fit worker: threads of the service process that run queued fits (issue 16 §7).
+"""The fit worker: threads of the service process that run queued fits (fits as jobs).
 
     worker = FitWorker(db, settings)
     worker.start()              # `settings.fit_workers` threads and a lease keeper (what `hjepa serve` runs)

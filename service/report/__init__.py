@@ -1,4 +1,4 @@
-"""`hjepa report` and `GET /sweeps/{id}/report` (issue 17 §2): the paper's study as one page.
+"""`hjepa report` and `GET /sweeps/{id}/report`: the paper's study as one page.
 
     made = make_report(db, settings, [3, 4], owner="alice")
     made.files["report.html"]        # self-contained HTML (images as data: URIs)

@@ -66,8 +66,8 @@ def collect_report(db: Database, settings: Settings, sweep_ids: Sequence[int],
     tables = tuple(compare(table, cells, runs) for table in paper.PAPER_TABLES)
     probes, probe_columns = probe_rows(runs)
     compute_columns = tuple(sorted({k for line in lines for k in line.compute}))
-    compute_note = (f"Compute accounting (issue 17 §4): stored for these runs: {', '.join(compute_columns)}. "
-                    if compute_columns else "Compute accounting (issue 17 §4): no wall/CPU/GPU-seconds or FLOPs "
+    compute_note = (f"Compute accounting: stored for these runs: {', '.join(compute_columns)}. "
+                    if compute_columns else "Compute accounting: no wall/CPU/GPU-seconds or FLOPs "
                     "fields are stored for these runs yet. ") + (
         "Wall (h): the wall time of a run's stage jobs (as measured, else from start to finish); CPU-s: what "
         "`hjepa suggest` costs a run by (its train and evaluate jobs' CPU-seconds, a job shared by several runs "

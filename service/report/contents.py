@@ -158,7 +158,7 @@ class RunLine:
     code_version: str
     wall_h: float | None  # its stage jobs' wall time
     cpu_seconds: float | None  # its train + evaluate jobs' CPU-seconds (shared jobs split), as suggest costs them
-    compute: dict[str, float] = field(default_factory=dict)  # issue 17 §4's fields, when stored
+    compute: dict[str, float] = field(default_factory=dict)  # compute accounting's fields, when stored
 
 
 @dataclass(frozen=True)

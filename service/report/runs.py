@@ -1,7 +1,7 @@
 """The stored runs a report is made of: each with its spec, latest metrics, stage jobs, evaluation
 artifact and the code version its MLflow run records (where the scheduler wrote it on creating it).
 
-Compute (issue 17 §4): a job's wall time is what its stage measured (`wall_s`), else its last
+Compute accounting: a job's wall time is what its stage measured (`wall_s`), else its last
 attempt's start to finish; the compute fields (`COMPUTE_FIELDS`), as job columns or run metrics, are
 read wherever they are stored; CPU-seconds are those `hjepa suggest` costs a run by.
 """
@@ -25,7 +25,7 @@ from service.report.contents import NOT_RECORDED, Provenance, RunLine
 from service.tables import Artifact, ExperimentSpecRecord, Job, Run, RunJob
 
 EVALUATION_KIND = "evaluation"  # the evaluate stage's artifact kind (workers.tasks.EVALUATION)
-# Issue 17 §4 (compute accounting): what a stage measured it cost, as job columns (wall_s, cpu_s, gpu_s;
+# Compute accounting: what a stage measured it cost, as job columns (wall_s, cpu_s, gpu_s;
 # summed over a run's jobs) and as run metrics (the train stage's FLOPs). A run metric named so (or ending
 # in _NAME) or a job column of that name is shown in the runs table wherever it is stored.
 COMPUTE_FIELDS = ("wall_s", "cpu_s", "gpu_s", "flops_per_step", "flops_total")
@@ -40,11 +40,11 @@ class JobFacts:
     started_at: datetime | None
     finished_at: datetime | None
     details: dict[str, Any]
-    columns: dict[str, float]  # COMPUTE_FIELDS the job row has (issue 17 §4)
+    columns: dict[str, float]  # COMPUTE_FIELDS the job row has (compute accounting)
 
     @property
     def wall_seconds(self) -> float | None:
-        """What the stage measured (issue 17 §4), else its last attempt's start to finish."""
+        """What the stage measured (compute accounting), else its last attempt's start to finish."""
         if self.status != JobStatus.succeeded:
             return None
         if MEASURED_WALL in self.columns:
@@ -219,7 +219,7 @@ def provenance(runs: Sequence[RunFacts]) -> Provenance:
 
 
 def compute_fields(run: RunFacts) -> dict[str, float]:
-    """Issue 17 §4's compute fields of a run, where stored: its metrics named so (or `STAGE_NAME`) and
+    """The compute accounting fields of a run, where stored: its metrics named so (or `STAGE_NAME`) and
     the sum of its jobs' columns of that name."""
     out = {k: v for k, v in run.metrics.items() if any(k == f or k.endswith("_" + f) for f in COMPUTE_FIELDS)}
     for job in run.jobs.values():

@@ -1,4 +1,4 @@
-"""examples/quickstart.ipynb runs as written (issue 19, README): nbclient executes it in a fresh
+"""examples/quickstart.ipynb runs as written (README): nbclient executes it in a fresh
 kernel against a live `hjepa serve` (its own process, with its local Ray and MLflow store) on a new
 PostgreSQL database. The notebook submits its sweep, polls it until the runs end, reads them, reads
 the 422 of an Eq. 15 fit the runs cannot answer and makes a one-factor fit they can."""
@@ -34,8 +34,7 @@ def outputs(cell) -> str:
     return "".join(out.get("text", "") for out in cell.get("outputs", []))
 
 
-# About 3 minutes on this project's shared 2-core machine (175-195 s, load average 4-7): the server's
-# start (importing torch, Ray and MLflow, starting Ray) took 56 s and the 9-job sweep 106 s.
+# Slow: the server's start imports torch, Ray and MLflow and starts Ray, then a 9-job sweep runs for real.
 @pytest.mark.slow
 def test_the_quickstart_notebook_runs_against_a_live_service(tmp_path, monkeypatch, pg_database_url):
     monkeypatch.setenv("HJEPA_DATABASE_URL", pg_database_url)  # the server's database (Server copies the env)

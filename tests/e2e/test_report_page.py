@@ -1,4 +1,4 @@
-"""The report page (issue 17 §2) in headless Chromium, opened from the file `hjepa report` wrote.
+"""The report page in headless Chromium, opened from the file `hjepa report` wrote.
 
 `hjepa demo` runs a tiny pixel sweep on Push with a hierarchical and a random planner (real collect,
 train and evaluate: its evaluations write rollout GIFs and the probe's figures, its MLflow runs the

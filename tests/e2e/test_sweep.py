@@ -54,7 +54,7 @@ def test_a_sweep_goes_through_the_api_queue_scheduler_and_ray(local_ray, service
     assert len(jobs) == 9 and all(j.status == JobStatus.succeeded and j.attempts == 1 for j in jobs)
     [collect] = [j for j in jobs if j.stage == Stage.collect]
     assert collect.result["details"]["shards"] == 2  # fanned out over both shards, then finalized
-    # every stage measured what it cost (issue 17 §4): its job's columns, on CPU no GPU-seconds
+    # every stage measured what it cost (compute accounting): its job's columns, on CPU no GPU-seconds
     assert all(j.wall_s > 0 and j.cpu_s > 0 and j.gpu_s == 0.0 for j in jobs)
     assert collect.result["details"]["compute_shards"] == 2 and "compute" not in collect.result
     store = open_store(service.settings.artifact_root)

@@ -1,4 +1,4 @@
-"""Inputs that used to answer 500 (issue 18 §3): each now gets a 4xx naming the field, on both
+"""Inputs that used to answer 500: each now gets a 4xx naming the field, on both
 databases, and writes nothing."""
 
 from __future__ import annotations

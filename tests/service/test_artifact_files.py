@@ -1,4 +1,4 @@
-"""Directory artifacts (issue 18 §5): list their files, download one by name, never anything outside."""
+"""Directory artifacts: list their files, download one by name, never anything outside."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Compute accounting in the service (issue 17 §4) on PostgreSQL and SQLite: migration 0003, the
+"""Compute accounting in the service on PostgreSQL and SQLite: migration 0003, the
 queue storing a stage's measured seconds in its job's columns, the runs' reads and `hjepa runs
 --columns` showing them, the suggestion's cost reading them, and compute C as a fit factor."""
 

@@ -1,4 +1,4 @@
-"""Members submitting at the same time (issue 18 §2): no deadlock surfaces as a 500.
+"""Members submitting at the same time: no deadlock surfaces as a 500.
 
 Two members' submissions of overlapping sweeps revive and promote the same shared jobs while each
 holds its own quota lock. With `FOR UPDATE` on the member's users row, that lock conflicted with

@@ -1,4 +1,4 @@
-"""Large fits as jobs (issue 16 §7), on SQLite and PostgreSQL: the size rule, 202 and a status to
+"""Large fits as jobs, on SQLite and PostgreSQL: the size rule, 202 and a status to
 poll, the same result as a fit inside its request, failures stored with their error, lost workers'
 leases, and `hjepa fit` waiting for a queued fit.
 

@@ -1,4 +1,4 @@
-"""Scaling-law fits over stored runs (issue 7, the service part), on SQLite and PostgreSQL.
+"""Scaling-law fits over stored runs (the service part), on SQLite and PostgreSQL.
 
 A sweep over model preset x levels x data fraction is stored through the real DB layer, its runs
 marked succeeded with success rates drawn from a known law (Eq. 15) with binomial noise over their

@@ -1,4 +1,4 @@
-"""Property-based fuzzing of the API from its own OpenAPI document (issue 18 §6), with schemathesis,
+"""Property-based fuzzing of the API from its own OpenAPI document, with schemathesis,
 on PostgreSQL: every operation gets cases that fit its schema and cases that do not, sent with an
 admin's token and with a member's. No answer may be a 5xx, every status must be one the operation
 documents, and what a 2xx returns must match its documented schema and content type.

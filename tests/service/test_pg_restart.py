@@ -1,4 +1,4 @@
-"""A PostgreSQL stop and start under a live API (issue 18 §3, §6): while the database is down every
+"""A PostgreSQL stop and start under a live API: while the database is down every
 data endpoint answers 503 with Retry-After (never 500), and once it is back the same server process
 answers again, without a restart, having lost nothing and half-written nothing.
 

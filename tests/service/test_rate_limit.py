@@ -1,4 +1,4 @@
-"""Per-member hourly limits on submissions and created runs (issue 18 §4): 429 with Retry-After.
+"""Per-member hourly limits on submissions and created runs: 429 with Retry-After.
 
 The quota counts only unfinished runs, so a member looping submit-then-cancel was unlimited, and
 each expansion cost CPU that other members' requests waited for."""

@@ -1,4 +1,4 @@
-"""A per-member read limit (issue 18 §4): past HJEPA_OWNER_READS_PER_MINUTE authenticated GETs a
+"""A per-member read limit: past HJEPA_OWNER_READS_PER_MINUTE authenticated GETs a
 member gets 429 with Retry-After, other members and writes are unaffected, and the bucket refills."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""`hjepa report` and `GET /sweeps/{id}/report` (issue 17 §2) on stored runs in PostgreSQL.
+"""`hjepa report` and `GET /sweeps/{id}/report` on stored runs in PostgreSQL.
 
 A small study is stored through the real DB layer: a Reach scaling sweep (3 presets x 2 levels x 3
 data fractions x 2 seeds, success drawn from a known Eq. 15) fitted through the API, so alpha_L (two

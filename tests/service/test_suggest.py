@@ -1,4 +1,4 @@
-"""`GET /sweeps/{id}/suggest` and `hjepa suggest` (issue 17 §3) on PostgreSQL.
+"""`GET /sweeps/{id}/suggest` and `hjepa suggest` on PostgreSQL.
 
 The law sweep of test_fits (72 runs over preset x levels x fraction, success drawn from a known
 Eq. 15) is fitted through the API; the suggestion must use that fit's own bootstrap draws, price

@@ -1,4 +1,4 @@
-"""Scaling-law fits (issue 7): fit stored runs, read a fit back, its plot, a sweep's latest fit.
+"""Scaling-law fits (Eq. 15): fit stored runs, read a fit back, its plot, a sweep's latest fit.
 
 Any member may fit any runs and read every fit. A small fit runs inside the request, outside any
 database transaction (201 with the fit). A large one, past `HJEPA_FIT_SYNC_MAX_WORK`, or any fit

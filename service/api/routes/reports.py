@@ -1,4 +1,4 @@
-"""`GET /sweeps/{id}/report` (issue 17 §2): the paper's study of one or more sweeps as a page.
+"""`GET /sweeps/{id}/report`: the paper's study of one or more sweeps as a page.
 
 Any member may read any sweep's report (as its runs and fits). `format=html` (the default) is one
 self-contained HTML page, `md` its Markdown twin (whose images are files: ask for `zip` to get them),

@@ -1,4 +1,4 @@
-"""The next most informative cells of a sweep (issue 17 §3): `GET /sweeps/{id}/suggest?n=3`.
+"""The next most informative cells of a sweep: `GET /sweeps/{id}/suggest?n=3`.
 
 Any member may ask about any sweep. The answer is computed from the sweep's latest succeeded fit
 (409 without one) and writes nothing; see `service.suggestions` and, for the method,
