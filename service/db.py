@@ -20,7 +20,7 @@ from typing import TypeVar
 import sqlalchemy as sa
 from sqlalchemy import event
 from sqlalchemy.engine import Engine, make_url
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
@@ -30,6 +30,8 @@ TRANSIENT_PGCODES = {"40P01", "40001"}  # deadlock detected, serialization failu
 TRANSIENT_RETRIES = 3
 
 T = TypeVar("T")
+# What a caller outside the SQL layer catches when the database fails or cannot be reached.
+DatabaseError = SQLAlchemyError
 
 
 def is_sqlite(url: str) -> bool:

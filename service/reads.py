@@ -1,4 +1,5 @@
-"""Read-side queries of the API: listing and filtering runs, progress counts, job details."""
+"""Read-side queries of the API: listing and filtering runs, one run, sweep or job with what it shows,
+progress counts, pages of jobs and artifacts."""
 
 from __future__ import annotations
 
@@ -154,6 +155,14 @@ def list_runs(session: Session, filters: RunFilters, limit: int, offset: int,
             for run, owner in rows], total
 
 
+def runs_with_specs(session: Session, sweep_ids: Sequence[int]) -> list[tuple[Run, dict[str, Any]]]:
+    """Every run of the sweeps with its stored spec, by sweep and cell."""
+    query = (sa.select(Run, ExperimentSpecRecord.spec)
+             .join(ExperimentSpecRecord, ExperimentSpecRecord.spec_hash == Run.spec_hash)
+             .where(Run.sweep_id.in_(list(sweep_ids))).order_by(Run.sweep_id, Run.cell))
+    return [(run, spec) for run, spec in session.execute(query)]
+
+
 def spec_value(spec: dict[str, Any], path: str) -> Any:
     """The value at a dotted field path of a stored (filled-in) spec; None where it holds none."""
     value: Any = spec
@@ -169,6 +178,25 @@ def run_dict(run: Run, owner: str, metrics: dict[str, float], compute: dict[str,
            "mlflow_run_id": run.mlflow_run_id, "created_at": run.created_at, "updated_at": run.updated_at,
            "metrics": metrics, "compute": compute or {}}
     return out | ({"fields": fields} if fields is not None else {})
+
+
+def run_detail(session: Session, run: Run) -> dict[str, Any]:
+    """`GET /runs/{id}`: the run as listed, with its spec and its stage jobs in id order."""
+    owner = session.scalar(sa.select(User.name).where(User.id == run.owner_id))
+    jobs = session.scalars(sa.select(Job).join(RunJob, RunJob.job_id == Job.id)
+                           .where(RunJob.run_id == run.id).order_by(Job.id)).all()
+    metrics = latest_metrics(session, [run.id]).get(run.id, {})
+    compute = run_compute(session, [run.id]).get(run.id, {})
+    spec = session.get(ExperimentSpecRecord, run.spec_hash).spec
+    return {**run_dict(run, owner, metrics, compute), "spec": spec, "jobs": jobs}
+
+
+def metric_values(session: Session, run_id: int, key: str | None = None) -> list[Metric]:
+    """Every stored value (all steps) of the run's metrics, or of one key, by key and step."""
+    query = sa.select(Metric).where(Metric.run_id == run_id)
+    if key is not None:
+        query = query.where(Metric.key == key)
+    return list(session.scalars(query.order_by(Metric.key, Metric.step)))
 
 
 def run_compute(session: Session, run_ids: Sequence[int]) -> dict[int, dict[str, float]]:
@@ -234,6 +262,14 @@ def sweep_dict(sweep: Sweep, owner: str, runs: dict[RunStatus, int]) -> dict[str
             "mlflow_experiment_id": sweep.mlflow_experiment_id, "mlflow_experiment": sweep.mlflow_experiment}
 
 
+def sweep_detail(session: Session, sweep: Sweep) -> dict[str, Any]:
+    """`GET /sweeps/{id}`: the sweep as listed, its spec, and its jobs per stage and status."""
+    owner = session.scalar(sa.select(User.name).where(User.id == sweep.owner_id))
+    runs = run_counts(session, [sweep.id])[sweep.id]
+    jobs = sweep_jobs(session, sweep.id)
+    return {**sweep_dict(sweep, owner, runs), "spec": sweep.spec, "jobs": job_counts(jobs), "job_ids": jobs}
+
+
 def list_sweeps(session: Session, owner: str | None, limit: int, offset: int) -> tuple[list[dict[str, Any]], int]:
     conditions = [User.name == owner] if owner else []
     base = sa.select(Sweep, User.name).join(User, User.id == Sweep.owner_id).where(*conditions)
@@ -255,6 +291,23 @@ def job_conditions(stage: Stage | None, status: JobStatus | None, sweep_id: int 
     if sweep_id is not None:
         conditions.append(Job.id.in_(sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id)
                                      .where(Run.sweep_id == sweep_id)))
+    return conditions
+
+
+def page(session: Session, table: type, conditions: Sequence[sa.ColumnElement[bool]], limit: int,
+         offset: int) -> tuple[list[Any], int]:
+    """A page of `table`'s rows that meet every condition, in id order, and how many meet them."""
+    total = session.scalar(sa.select(sa.func.count()).select_from(table).where(*conditions)) or 0
+    items = session.scalars(sa.select(table).where(*conditions).order_by(table.id).limit(limit).offset(offset)).all()
+    return list(items), total
+
+
+def artifact_conditions(job_id: int | None, run_id: int | None) -> list[sa.ColumnElement[bool]]:
+    conditions: list[sa.ColumnElement[bool]] = []
+    if job_id is not None:
+        conditions.append(Artifact.job_id == job_id)
+    if run_id is not None:
+        conditions.append(Artifact.job_id.in_(sa.select(RunJob.job_id).where(RunJob.run_id == run_id)))
     return conditions
 
 

@@ -1,4 +1,5 @@
-"""The layering runs one way (docs/layout.md): hjepa_core imports no web/DB/Ray code, workers never service."""
+"""The layering runs one way (docs/layout.md): hjepa_core imports no web/DB/Ray code, workers never service;
+in service, SQL stays in its query modules."""
 
 import ast
 import pathlib
@@ -36,6 +37,24 @@ def test_layering_check_detects_a_violation(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("import ray\nfrom service.api import app\n")
     assert imported_roots(bad) >= {"ray", "service"}
+
+
+# Routes and commands call the query modules (service.reads, service.auth, service.sweep_progress, ...):
+# none of them builds SQL of its own, so the queries can be read, tuned and tested in one layer.
+SQL_FREE = ("service/api/routes", "service/cli")
+
+
+@pytest.mark.parametrize("package", SQL_FREE)
+def test_routes_and_commands_import_no_sqlalchemy(package):
+    files = sorted((ROOT / package).rglob("*.py"))
+    offenders = [str(f.relative_to(ROOT)) for f in files if "sqlalchemy" in imported_roots(f)]
+    assert files and offenders == [], f"{package} runs SQL of its own in {offenders}"
+
+
+def test_the_sqlalchemy_check_sees_an_import_inside_a_function(tmp_path):
+    lazy = tmp_path / "lazy.py"
+    lazy.write_text("def count(session):\n    import sqlalchemy as sa\n    return session.scalar(sa.select(1))\n")
+    assert "sqlalchemy" in imported_roots(lazy)
 
 
 # The scheduler's side of the job system (and the fit worker's) drives the queues and the run records

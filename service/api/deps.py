@@ -2,13 +2,15 @@
 
 `SessionDep` is a write session (SQLite: `BEGIN IMMEDIATE`) for mutating methods and a read
 session for GET/HEAD; routes that change data call `session.commit()` themselves, anything
-uncommitted is rolled back when the request ends.
+uncommitted is rolled back when the request ends. `get_or_404` is every route's look-up of a row by
+id: the row, or a 404 naming it. Routes run no SQL of their own: they call the query modules
+(`service.reads`, `service.auth`, ...).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 from fastapi import Depends, Path, Query, Request, Security
 from fastapi.exceptions import RequestValidationError
@@ -17,8 +19,9 @@ from sqlalchemy.orm import Session
 
 from hjepa_core.configs.base import nul_problem
 from service import auth
+from service.api.errors import NotFound
 from service.db import Database
-from service.tables import MAX_ID, User
+from service.tables import MAX_ID, ApiToken, Artifact, Fit, Job, Run, Sweep, User
 from service.settings import Settings
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
@@ -55,6 +58,20 @@ def get_session(request: Request, db: Annotated[Database, Depends(get_db)]) -> I
         yield session
     finally:
         session.close()
+
+
+# What a 404 calls each kind of row: `{"detail": "run 7 not found"}`.
+NOT_FOUND_NAMES: dict[type, str] = {Run: "run", Sweep: "sweep", Job: "job", Artifact: "artifact", Fit: "fit",
+                                    User: "user", ApiToken: "token"}
+Row = TypeVar("Row")
+
+
+def get_or_404(session: Session, table: type[Row], ident: int) -> Row:
+    """The row of `table` with primary key `ident`, or a 404 naming it."""
+    row = session.get(table, ident)
+    if row is None:
+        raise NotFound(NOT_FOUND_NAMES[table], ident)
+    return row
 
 
 BEARER = HTTPBearer(auto_error=False, description="a member's API token (`hjepa token create`)")

@@ -26,7 +26,6 @@ The demo is a list of steps (`STEPS`) run in order over one shared `DemoContext`
 from __future__ import annotations
 
 import argparse
-import functools
 import hashlib
 import json
 import logging
@@ -44,6 +43,7 @@ from typing import Any
 from hjepa_core.cli.tables import render
 from hjepa_core.configs.stages import STAGES
 from hjepa_core.configs.sweep import SweepSpec
+from service.sweep_progress import runs_live, stage_progress
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 DEMO_SWEEPS = ("demo_sweep.yaml", "demo_sweep_flat.yaml", "demo_sweep_levels3.yaml")
@@ -385,14 +385,10 @@ def write_token_file(data_dir: Path, token: str) -> Path:
 
 def demo_token(db) -> str:
     """A fresh token of the demo member (created on first use)."""
-    import sqlalchemy as sa
-
     from service import auth
-    from service.tables import User
 
     with db.write() as session:
-        user = session.scalar(sa.select(User).where(User.name == DEMO_MEMBER))
-        user = user or auth.create_user(session, DEMO_MEMBER)
+        user = auth.find_user(session, DEMO_MEMBER) or auth.create_user(session, DEMO_MEMBER)
         _, token = auth.issue_token(session, user, label="hjepa demo")
     return token
 
@@ -420,58 +416,14 @@ def serve_in_thread(app) -> tuple[str, Callable[[], None]]:
     return f"http://127.0.0.1:{port}", stop
 
 
-def stage_progress(db, sweep_ids: list[int]) -> dict[str, dict[str, int]]:
-    """Per stage: distinct jobs the sweeps need, how many are done, running and failed."""
-    import sqlalchemy as sa
-
-    from service.tables import Job, Run, RunJob
-    from service.jobs.states import JOB_ACTIVE, JOB_FAILED, JobStatus
-
-    needed = sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(sweep_ids))
-    counts: dict[str, dict[str, int]] = defaultdict(lambda: {"total": 0, "done": 0, "running": 0, "failed": 0})
-    with db.read() as session:
-        for stage, status, n in session.execute(sa.select(Job.stage, Job.status, sa.func.count())
-                                                .where(Job.id.in_(needed)).group_by(Job.stage, Job.status)):
-            entry = counts[str(stage)]
-            entry["total"] += n
-            entry["done"] += n if status == JobStatus.succeeded else 0
-            entry["running"] += n if status in JOB_ACTIVE else 0
-            entry["failed"] += n if status in JOB_FAILED or status == JobStatus.cancelled else 0
-    return counts
-
-
-@functools.cache
-def _live_runs_query() -> Any:
-    import sqlalchemy as sa
-
-    from service.tables import Run
-    from service.jobs.states import RUN_LIVE
-
-    return (sa.select(sa.func.count()).select_from(Run)
-            .where(Run.sweep_id.in_(sa.bindparam("sweep_ids", expanding=True)), Run.status.in_(RUN_LIVE)))
-
-
-def runs_live(db, sweep_ids: list[int]) -> int:
-    """How many of the sweeps' runs are not final yet. The demo and the service benchmark poll this
-    beside the running jobs, so it is one prebuilt statement on a bare connection: a session and a
-    freshly built query would cost several times the CPU on every poll."""
-    with db.engine.connect() as connection:
-        return connection.execute(_live_runs_query(), {"sweep_ids": list(sweep_ids)}).scalar() or 0
-
-
 def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
     """Every run of the demo with its evaluation's success and the scaling factors of its model, read
     from the run's stored metrics as the fits read them (`service.fits.factor_value`)."""
-    import sqlalchemy as sa
-
     from service import fits, reads
-    from service.tables import ExperimentSpecRecord, Run
 
     names = {s.sweep_id: s.spec.name for s in sweeps}
     with db.read() as session:
-        runs = session.execute(sa.select(Run, ExperimentSpecRecord.spec)
-                               .join(ExperimentSpecRecord, ExperimentSpecRecord.spec_hash == Run.spec_hash)
-                               .where(Run.sweep_id.in_(list(names))).order_by(Run.sweep_id, Run.cell)).all()
+        runs = reads.runs_with_specs(session, list(names))
         metrics_of = reads.latest_metrics(session, [run.id for run, _ in runs])
     rows = []
     for run, spec in runs:

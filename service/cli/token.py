@@ -56,20 +56,12 @@ def bootstrap_admin(settings: Settings, name: str, label: str) -> str | None:
     """Create the first admin directly in the database; None if an admin already exists."""
     from service import auth
     from service.db import Database, upgrade
-    from service.tables import User
 
     upgrade(settings.database_url)
     db = Database(settings.database_url)
     try:
         with db.write() as session:
-            if auth.admin_exists(session):
-                return None
-            user = session.query(User).filter_by(name=name).one_or_none()
-            if user is None:
-                user = auth.create_user(session, name, is_admin=True)
-            user.is_admin = True
-            _, token = auth.issue_token(session, user, label or "bootstrap")
-            return token
+            return auth.bootstrap_admin(session, name, label or "bootstrap")
     finally:
         db.dispose()
 

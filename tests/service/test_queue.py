@@ -258,7 +258,7 @@ def test_adopt_renews_a_workers_leases_and_returns_its_tickets(db):
 
 
 def test_runs_live_counts_only_the_given_sweeps_until_their_runs_are_final(db):
-    from service.cli.demo import runs_live
+    from service.sweep_progress import runs_live
 
     alice, _ = make_user(db, "alice")
     first = submit(db, alice, plan([chain("d", seed=s) for s in range(2)], name="first"))

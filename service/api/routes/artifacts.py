@@ -11,16 +11,16 @@ from pathlib import Path
 from typing import Annotated, Any
 from urllib.parse import unquote, urlparse
 
-import sqlalchemy as sa
 from fastapi import APIRouter, Query
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
 
-from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, SettingsDep
+from service import reads
+from service.api.deps import CurrentUser, IdPath, Limit, Offset, OptionalId, SessionDep, SettingsDep, get_or_404
 from service.api.errors import Conflict, NotFound
 from service.api.limits import CheckedBodyRoute
 from service.api.schemas import ArtifactFile, ArtifactOut, Page
-from service.tables import Artifact, RunJob
+from service.tables import Artifact
 
 router = APIRouter(tags=["artifacts"], route_class=CheckedBodyRoute)
 
@@ -28,27 +28,13 @@ router = APIRouter(tags=["artifacts"], route_class=CheckedBodyRoute)
 @router.get("/artifacts", response_model=Page[ArtifactOut])
 def list_artifacts(_: CurrentUser, session: SessionDep, job_id: OptionalId = None, run_id: OptionalId = None,
                    limit: Limit = 50, offset: Offset = 0) -> dict[str, Any]:
-    conditions = []
-    if job_id is not None:
-        conditions.append(Artifact.job_id == job_id)
-    if run_id is not None:
-        conditions.append(Artifact.job_id.in_(sa.select(RunJob.job_id).where(RunJob.run_id == run_id)))
-    total = session.scalar(sa.select(sa.func.count()).select_from(Artifact).where(*conditions)) or 0
-    items = session.scalars(sa.select(Artifact).where(*conditions).order_by(Artifact.id).limit(limit)
-                            .offset(offset)).all()
+    items, total = reads.page(session, Artifact, reads.artifact_conditions(job_id, run_id), limit, offset)
     return {"items": items, "total": total, "limit": limit, "offset": offset}
-
-
-def _artifact(session, artifact_id: int) -> Artifact:
-    artifact = session.get(Artifact, artifact_id)
-    if artifact is None:
-        raise NotFound("artifact", artifact_id)
-    return artifact
 
 
 @router.get("/artifacts/{artifact_id}", response_model=ArtifactOut)
 def get_artifact(artifact_id: IdPath, _: CurrentUser, session: SessionDep) -> Artifact:
-    return _artifact(session, artifact_id)
+    return get_or_404(session, Artifact, artifact_id)
 
 
 def local_path(uri: str, root: Path | None) -> Path | None:
@@ -91,7 +77,7 @@ def _file_in(directory: Path, name: str, artifact_id: int) -> Path:
 def artifact_files(artifact_id: IdPath, _: CurrentUser, session: SessionDep, settings: SettingsDep,
                    limit: Limit = 1000, offset: Offset = 0) -> dict[str, Any]:
     """The files of an artifact (a directory's, by relative path; a plain file lists itself)."""
-    path = _local(_artifact(session, artifact_id), settings.artifact_dir)
+    path = _local(get_or_404(session, Artifact, artifact_id), settings.artifact_dir)
     files = _files(path) if path.is_dir() else [path]
     base = path if path.is_dir() else path.parent
     items = [{"path": f.relative_to(base).as_posix(), "size_bytes": f.stat().st_size}
@@ -108,7 +94,7 @@ def download_artifact(artifact_id: IdPath, _: CurrentUser, session: SessionDep, 
                                                         description="a path from /artifacts/{id}/files")] = None,
                       ) -> FileResponse:
     """The artifact's file, or with `file`, one file of a directory artifact."""
-    artifact = _artifact(session, artifact_id)
+    artifact = get_or_404(session, Artifact, artifact_id)
     path = _local(artifact, settings.artifact_dir)
     if path.is_dir():
         if file is None:

@@ -27,6 +27,7 @@ from service.api.deps import (
     OptionalId,
     SessionDep,
     SettingsDep,
+    get_or_404,
     wake_services,
 )
 from service.api.errors import Conflict, NotFound
@@ -151,9 +152,7 @@ def get_fit(fit_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, An
                                             "server's artifact root"}})
 def fit_plot(fit_id: IdPath, _: CurrentUser, session: SessionDep, settings: SettingsDep) -> FileResponse:
     """Data points and the fitted curve per factor, with the interval band."""
-    row = session.get(Fit, fit_id)
-    if row is None:
-        raise NotFound("fit", fit_id)
+    row = get_or_404(session, Fit, fit_id)
     if row.status != FitStatus.succeeded:
         raise Conflict(("path", "fit_id"), f"fit {fit_id} is {row.status}: it has a plot once it succeeded")
     if row.plot_uri is None:
@@ -170,8 +169,7 @@ def fit_plot(fit_id: IdPath, _: CurrentUser, session: SessionDep, settings: Sett
 @router.get("/sweeps/{sweep_id}/fit", response_model=FitOut, responses={404: {"description": "no sweep, or no fit"}})
 def sweep_fit(sweep_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, Any]:
     """The sweep's latest succeeded fit."""
-    if session.get(Sweep, sweep_id) is None:
-        raise NotFound("sweep", sweep_id)
+    get_or_404(session, Sweep, sweep_id)
     found = fits.latest_sweep_fit(session, sweep_id)
     if found is None:
         raise NotFound("fit of sweep", sweep_id)

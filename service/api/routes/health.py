@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import SQLAlchemyError
 
 from service.api.deps import DatabaseDep
 from service.api.limits import CheckedBodyRoute
-from service.db import current_revision, head_revision
+from service.db import DatabaseError, current_revision, head_revision
 
 router = APIRouter(tags=["health"], route_class=CheckedBodyRoute)
 
@@ -24,7 +23,7 @@ def ready(db: DatabaseDep) -> JSONResponse:
     """The database answers and its schema is at the migrations' head."""
     try:
         revision = current_revision(db.engine)
-    except SQLAlchemyError as error:
+    except DatabaseError as error:
         return JSONResponse(status_code=503, content={"status": "unavailable", "database": type(error).__name__})
     head = head_revision(db.url)
     if revision != head:

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-import sqlalchemy as sa
 from fastapi import APIRouter, Query, Request
 
 from service import auth, control, reads
-from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, OptionalId, SessionDep, wake_services
-from service.api.errors import NotFound
+from service.api.deps import (CurrentUser, DatabaseDep, IdPath, Limit, Offset, OptionalId, SessionDep, get_or_404,
+                              wake_services)
 from service.api.limits import CheckedBodyRoute
 from service.api.schemas import MetricOut, Outcome, Page, RunDetail, RunOut
-from service.tables import ExperimentSpecRecord, Job, Metric, Run, RunJob, User
+from service.tables import Metric, Run
 from service.jobs.states import RunStatus
 
 router = APIRouter(tags=["runs"], route_class=CheckedBodyRoute)
@@ -45,41 +44,23 @@ def list_runs(
     return {"items": items, "total": total, "limit": limit, "offset": offset}
 
 
-def _run(session, run_id: int) -> Run:
-    run = session.get(Run, run_id)
-    if run is None:
-        raise NotFound("run", run_id)
-    return run
-
-
 @router.get("/runs/{run_id}", response_model=RunDetail)
 def get_run(run_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, Any]:
-    run = _run(session, run_id)
-    owner = session.scalar(sa.select(User.name).where(User.id == run.owner_id))
-    jobs = session.scalars(sa.select(Job).join(RunJob, RunJob.job_id == Job.id)
-                           .where(RunJob.run_id == run.id).order_by(Job.id)).all()
-    metrics = reads.latest_metrics(session, [run.id]).get(run.id, {})
-    compute = reads.run_compute(session, [run.id]).get(run.id, {})
-    spec = session.get(ExperimentSpecRecord, run.spec_hash).spec
-    return {**reads.run_dict(run, owner, metrics, compute), "spec": spec, "jobs": jobs}
+    return reads.run_detail(session, get_or_404(session, Run, run_id))
 
 
 @router.get("/runs/{run_id}/metrics", response_model=list[MetricOut])
 def run_metrics(run_id: IdPath, _: CurrentUser, session: SessionDep,
                 key: Annotated[str | None, Query(max_length=128)] = None) -> list[Metric]:
     """Every stored value (all steps) of the run's metrics, optionally of one key."""
-    run = _run(session, run_id)
-    query = sa.select(Metric).where(Metric.run_id == run.id)
-    if key is not None:
-        query = query.where(Metric.key == key)
-    return list(session.scalars(query.order_by(Metric.key, Metric.step)))
+    return reads.metric_values(session, get_or_404(session, Run, run_id).id, key)
 
 
 # Both change shared jobs: `db.transact` repeats the transaction if it is a deadlock victim.
 @router.post("/runs/{run_id}/cancel", response_model=Outcome)
 def cancel_run(run_id: IdPath, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     def cancel(session) -> control.Outcome:
-        run = _run(session, run_id)
+        run = get_or_404(session, Run, run_id)
         auth.require_owner(user, run.owner_id, "this run")
         return control.cancel_run(session, run)
 
@@ -89,7 +70,7 @@ def cancel_run(run_id: IdPath, user: CurrentUser, db: DatabaseDep) -> control.Ou
 @router.post("/runs/{run_id}/retry", response_model=Outcome)
 def retry_run(run_id: IdPath, request: Request, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     def retry(session) -> control.Outcome:
-        run = _run(session, run_id)
+        run = get_or_404(session, Run, run_id)
         auth.require_owner(user, run.owner_id, "this run")
         return control.retry_failed(session, [run.id])
 

@@ -5,18 +5,18 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any
 
-import sqlalchemy as sa
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 
 from hjepa_core.configs.documents import parse_document
 from hjepa_core.configs.sweep import SweepSpec
 from service import auth, control, reads
-from service.api.deps import CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep, wake_services
-from service.api.errors import NotFound, UnsupportedMediaType
+from service.api.deps import (CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep, get_or_404,
+                              wake_services)
+from service.api.errors import UnsupportedMediaType
 from service.api.limits import CheckedBodyRoute
 from service.api.schemas import Outcome, Page, SweepCreated, SweepDetail, SweepOut
-from service.tables import IDEMPOTENCY_KEY_LENGTH, Sweep, User
+from service.tables import IDEMPOTENCY_KEY_LENGTH, Sweep
 from service.sweeps import StoredSweep, request_hash, submit_document
 
 router = APIRouter(tags=["sweeps"], route_class=CheckedBodyRoute)
@@ -102,21 +102,10 @@ def list_sweeps(_: CurrentUser, session: SessionDep, limit: Limit = 50, offset: 
     return {"items": items, "total": total, "limit": limit, "offset": offset}
 
 
-def _sweep(session, sweep_id: int) -> Sweep:
-    sweep = session.get(Sweep, sweep_id)
-    if sweep is None:
-        raise NotFound("sweep", sweep_id)
-    return sweep
-
-
 @router.get("/sweeps/{sweep_id}", response_model=SweepDetail)
 def get_sweep(sweep_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str, Any]:
     """The sweep, its spec, and progress: runs per status, jobs per stage and status."""
-    sweep = _sweep(session, sweep_id)
-    owner = session.scalar(sa.select(User.name).where(User.id == sweep.owner_id))
-    runs = reads.run_counts(session, [sweep.id])[sweep.id]
-    jobs = reads.sweep_jobs(session, sweep.id)
-    return {**reads.sweep_dict(sweep, owner, runs), "spec": sweep.spec, "jobs": reads.job_counts(jobs), "job_ids": jobs}
+    return reads.sweep_detail(session, get_or_404(session, Sweep, sweep_id))
 
 
 # Cancel and retry change shared jobs that other members' submissions lock too: each runs in
@@ -125,7 +114,7 @@ def get_sweep(sweep_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str
 def cancel_sweep(sweep_id: IdPath, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     """Cancel every unfinished run; work that another member's live run needs keeps going."""
     def cancel(session) -> control.Outcome:
-        sweep = _sweep(session, sweep_id)
+        sweep = get_or_404(session, Sweep, sweep_id)
         auth.require_owner(user, sweep.owner_id, "this sweep")
         return control.cancel_sweep(session, sweep)
 
@@ -136,7 +125,7 @@ def cancel_sweep(sweep_id: IdPath, user: CurrentUser, db: DatabaseDep) -> contro
 def retry_failed(sweep_id: IdPath, request: Request, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     """Re-queue only the failed runs (their failed jobs and what waited on them)."""
     def retry(session) -> control.Outcome:
-        sweep = _sweep(session, sweep_id)
+        sweep = get_or_404(session, Sweep, sweep_id)
         auth.require_owner(user, sweep.owner_id, "this sweep")
         return control.retry_sweep(session, sweep)
 

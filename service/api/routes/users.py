@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import sqlalchemy as sa
 from fastapi import APIRouter, Response, status
 
 from service import auth
-from service.api.deps import AdminUser, CurrentUser, IdPath, SessionDep
-from service.api.errors import Conflict, NotFound
+from service.api.deps import AdminUser, CurrentUser, IdPath, SessionDep, get_or_404
+from service.api.errors import Conflict
 from service.api.limits import CheckedBodyRoute
 from service.api.schemas import TokenCreate, TokenCreated, TokenOut, UserCreate, UserOut
-from service.tables import ApiToken, User, utcnow
+from service.tables import ApiToken, User
 
 router = APIRouter(tags=["users"], route_class=CheckedBodyRoute)
 
@@ -22,31 +21,20 @@ def me(user: CurrentUser) -> User:
 
 @router.get("/users", response_model=list[UserOut])
 def list_users(_: AdminUser, session: SessionDep, name: str | None = None) -> list[User]:
-    query = sa.select(User).order_by(User.id)
-    if name is not None:
-        query = query.where(User.name == name)
-    return list(session.scalars(query))
+    return auth.list_users(session, name)
 
 
 @router.post("/users", response_model=UserOut, status_code=status.HTTP_201_CREATED,
              responses={409: {"description": "a member of that name exists"}})
 def create_user(body: UserCreate, _: AdminUser, session: SessionDep) -> User:
-    taken = Conflict(("body", "name"), f"a member named {body.name!r} already exists")
-    if session.scalar(sa.select(User.id).where(User.name == body.name)) is not None:
-        raise taken
     try:
-        user = auth.create_user(session, body.name, body.is_admin)
-        session.commit()
-    except sa.exc.IntegrityError:  # another request created that name since the check: the unique index says so
-        session.rollback()
-        raise taken from None
-    return user
+        return auth.add_member(session, body.name, body.is_admin)
+    except auth.NameTaken:
+        raise Conflict(("body", "name"), f"a member named {body.name!r} already exists") from None
 
 
 def _user_for_tokens(session, caller: User, user_id: int) -> User:
-    user = session.get(User, user_id)
-    if user is None:
-        raise NotFound("user", user_id)
+    user = get_or_404(session, User, user_id)
     auth.require_owner(caller, user.id, "these tokens")
     return user
 
@@ -63,16 +51,14 @@ def create_token(user_id: IdPath, caller: CurrentUser, session: SessionDep, body
 @router.get("/users/{user_id}/tokens", response_model=list[TokenOut])
 def list_tokens(user_id: IdPath, caller: CurrentUser, session: SessionDep) -> list[ApiToken]:
     user = _user_for_tokens(session, caller, user_id)
-    return list(session.scalars(sa.select(ApiToken).where(ApiToken.user_id == user.id).order_by(ApiToken.id)))
+    return auth.tokens_of(session, user.id)
 
 
 @router.delete("/tokens/{token_id}", status_code=status.HTTP_204_NO_CONTENT)
 def revoke_token(token_id: IdPath, caller: CurrentUser, session: SessionDep) -> Response:
-    row = session.get(ApiToken, token_id)
-    if row is None:
-        raise NotFound("token", token_id)
+    row = get_or_404(session, ApiToken, token_id)
     auth.require_owner(caller, row.user_id, "this token")
-    row.revoked_at = row.revoked_at or utcnow()
+    auth.revoke_token(row)
     session.commit()
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
