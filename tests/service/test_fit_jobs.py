@@ -204,7 +204,7 @@ def test_a_fit_that_fails_on_the_worker_is_failed_with_its_error(client, members
     def explode(*args, **kwargs):
         raise FloatingPointError("solver diverged")
 
-    monkeypatch.setattr(fits, "fit_scaling_law", explode)
+    monkeypatch.setattr(fits.computation, "fit_scaling_law", explode)
     worker = FitWorker(db, settings, worker_id="w1")
     assert worker.run_next() is True  # the oldest first
     failed = client.get(f"/fits/{crashing['id']}", headers=alice.headers).json()
@@ -312,7 +312,7 @@ def test_cli_reports_a_failed_fit(worker_client, members, db, law_sweep, capsys,
     def explode(*args, **kwargs):
         raise MemoryError("out of memory")
 
-    monkeypatch.setattr(fits, "fit_scaling_law", explode)
+    monkeypatch.setattr(fits.computation, "fit_scaling_law", explode)
     args = build_parser("fit").parse_args(["fit", str(sweep_id), "--bootstrap", "30", "--no-loo"])
     assert args._run(args, client=Client("http://test", members["alice"].token, http=worker_client)) == 1
     err = capsys.readouterr().err
