@@ -45,6 +45,8 @@ import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from service.embedded import API_THREAD
+
 
 # One learned chain: real stages, a few seconds of work in all on one core.
 LEARNED_BASE: dict[str, Any] = {
@@ -67,6 +69,7 @@ RESOURCES = {"collect": ONE_CORE, "train": ONE_CORE, "evaluate": ONE_CORE}
 PATHS = ("plain_ray", "plain_ray_tracked", "service")  # the three ways the benchmark runs each round's sweeps
 POLL_S = 0.1  # how often the benchmark looks whether the sweep is done (its delay counts in service_s)
 TIMEOUT_S = 1800.0
+BENCH_MEMBER = "bench"  # the member the benchmark submits as, on its own data dir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -269,9 +272,9 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
     import sqlalchemy as sa
 
     from service.api.main import create_app
-    from service.cli.demo import demo_token, serve_in_thread
     from service.client import Client
     from service.db import Database, upgrade
+    from service.embedded import member_token, serve_in_thread
     from service.tables import Job
     from service.jobs.scheduler import Scheduler
     from service.settings import Settings
@@ -281,7 +284,7 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
     db = Database(settings.database_url)
     url, stop = serve_in_thread(create_app(settings, services=[Scheduler(settings=settings)], db=db))
     try:
-        client = Client(url, demo_token(db))
+        client = Client(url, member_token(db, BENCH_MEMBER, label="service benchmark"))
         submit_and_wait(client, db, warm_up_specs)
         cpu, threads, workers = resource.getrusage(resource.RUSAGE_SELF), thread_cpu(), process_cpu()
         start = time.perf_counter()
@@ -305,7 +308,7 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
 def submit_and_wait(client: Any, db: Any, specs: list[dict[str, Any]]) -> tuple[list[int], int]:
     """POST the sweeps and wait until all their runs are final; returns the sweep ids and how many
     of their jobs the service reused from earlier sweeps instead of running them."""
-    from service.cli.demo import runs_live
+    from service.sweep_progress import runs_live
 
     created = [client.submit_sweep(json.dumps(spec), "json") for spec in specs]
     sweep_ids = [c["sweep_id"] for c in created]
@@ -328,7 +331,7 @@ def _job_ids(sweep_ids: list[int]) -> Any:
 # Where the service process's CPU goes, by thread name (prefix match, first wins); "ray_driver" is
 # the rest: Ray's own C++ threads in the driver, which plain Ray has too.
 THREAD_GROUPS = (("mlflow_tracking", ("hjepa-tracking",)), ("scheduler", ("hjepa-scheduler", "hjepa-lease-keeper")),
-                 ("api", ("hjepa-demo-api", "AnyIO worker thread")), ("benchmark", ("MainThread",)))
+                 ("api", (API_THREAD, "AnyIO worker thread")), ("benchmark", ("MainThread",)))
 RAY_WORKER_PREFIX = "ray::"  # the names Ray gives its worker processes
 
 

@@ -57,6 +57,27 @@ def test_the_sqlalchemy_check_sees_an_import_inside_a_function(tmp_path):
     assert "sqlalchemy" in imported_roots(lazy)
 
 
+def imported_modules(path: pathlib.Path) -> set[str]:
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+    return found
+
+
+def is_cli(module: str) -> bool:
+    return module == "service.cli" or module.startswith("service.cli.")
+
+
+# `hjepa bench` runs the benchmarks; they import no command, so the packages form no cycle.
+def test_benchmarks_import_no_cli_module():
+    offenders = {str(f.relative_to(ROOT)): sorted(m for m in imported_modules(f) if is_cli(m))
+                 for f in sorted((ROOT / "benchmarks").rglob("*.py"))}
+    assert {k: v for k, v in offenders.items() if v} == {}
+
+
 # The scheduler's side of the job system (and the fit worker's) drives the queues and the run records
 # through their methods: it builds no SQL and touches no table (procrastinate's split: the worker
 # loop never runs SQL).
@@ -83,3 +104,9 @@ def test_the_sql_check_detects_a_table_import(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("import sqlalchemy as sa\nfrom service.tables import Job\nfrom service import queue\n")
     assert sql_imports(bad) == {"sqlalchemy", "service.tables", "service.tables.Job"}
+
+
+def test_the_cli_check_tells_the_cli_from_the_client(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("from service.cli.demo import runs_live\nfrom service.client import Client\n")
+    assert sorted(m for m in imported_modules(bad) if is_cli(m)) == ["service.cli.demo", "service.cli.demo.runs_live"]

@@ -30,9 +30,7 @@ import hashlib
 import json
 import logging
 import os
-import socket
 import sys
-import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -43,6 +41,7 @@ from typing import Any
 from hjepa_core.cli.tables import render
 from hjepa_core.configs.stages import STAGES
 from hjepa_core.configs.sweep import SweepSpec
+from service.embedded import member_token, serve_in_thread
 from service.sweep_progress import runs_live, stage_progress
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -58,7 +57,6 @@ FINAL_DISTANCE_METRIC = "final_distance_mean"
 PROBE_RANK_METRIC = "probe_rank_corr"
 DEFAULT_TIMEOUT_S = 3600.0
 POLL_S = 1.0
-SERVER_START_TIMEOUT_S = 60.0
 EXIT_INCOMPLETE = 1
 
 
@@ -153,7 +151,7 @@ def start_service(ctx: DemoContext) -> None:
     ctx.services.append(ctx.db.dispose)
     init_ray(settings.ray_address, log_to_driver=False)  # in the main thread, before the server's lifespan
     ctx.services.append(shutdown_ray)
-    token = demo_token(ctx.db)
+    token = member_token(ctx.db, DEMO_MEMBER, label="hjepa demo")
     app = create_app(settings, services=[Scheduler(settings=settings), FitWorker(settings=settings)], db=ctx.db)
     url, stop = serve_in_thread(app)
     ctx.services.append(stop)
@@ -381,39 +379,6 @@ def write_token_file(data_dir: Path, token: str) -> Path:
         out.write(token + "\n")
     path.chmod(0o600)  # also when the file existed with looser permissions
     return path
-
-
-def demo_token(db) -> str:
-    """A fresh token of the demo member (created on first use)."""
-    from service import auth
-
-    with db.write() as session:
-        user = auth.find_user(session, DEMO_MEMBER) or auth.create_user(session, DEMO_MEMBER)
-        _, token = auth.issue_token(session, user, label="hjepa demo")
-    return token
-
-
-def serve_in_thread(app) -> tuple[str, Callable[[], None]]:
-    """Serve `app` with uvicorn on a free local port in a thread; returns its URL and a stopper."""
-    import uvicorn
-
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, name="hjepa-demo-api", daemon=True)
-    thread.start()
-    deadline = time.monotonic() + SERVER_START_TIMEOUT_S
-    while not server.started:
-        if not thread.is_alive() or time.monotonic() > deadline:
-            raise RuntimeError("the demo's API server did not start")
-        time.sleep(0.05)
-
-    def stop() -> None:
-        server.should_exit = True  # the lifespan's shutdown stops the scheduler
-        thread.join(timeout=60)
-
-    return f"http://127.0.0.1:{port}", stop
 
 
 def run_rows(db, sweeps: list[DemoSweep]) -> list[RunRow]:
