@@ -4,25 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
-from hjepa_core.cli.flags import add_json_flag
-from service.client import ApiError, Client
+from service.cli.outcome import add_target_arguments, call
+from service.client import Client
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("kind", choices=["sweep", "run", "job"])
-    parser.add_argument("id", type=int)
-    add_json_flag(parser)
-    parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
+    add_target_arguments(parser, ["sweep", "run", "job"])
 
 
 def run(args: argparse.Namespace, client: Client | None = None) -> int:
-    client = client or Client.from_settings(api_url=args.api_url)
-    try:
-        outcome = client.cancel(args.kind, args.id)
-    except ApiError as error:
-        print(f"hjepa cancel: {error}", file=sys.stderr)
+    outcome = call("cancel", args, client, lambda api: api.cancel)
+    if outcome is None:
         return 1
     if args.json:
         print(json.dumps(outcome, sort_keys=True))

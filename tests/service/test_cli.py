@@ -57,6 +57,14 @@ def test_submit_status_runs_cancel_retry(as_alice, tmp_path, capsys):
     assert "re-queued 0 jobs" in capsys.readouterr().out  # nothing failed
 
 
+@pytest.mark.parametrize("command", [["cancel", "job"], ["retry", "run"]])
+def test_cancel_and_retry_say_the_apis_refusal_and_fail(as_alice, capsys, command):
+    assert cli([*command, "999999"], as_alice) == 1
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.startswith(f"hjepa {command[0]}: ")
+    assert f"{command[1]} 999999 not found" in captured.err
+
+
 def test_status_names_each_stages_job_ids_and_the_failed_ones():
     from service.cli.status import id_ranges, job_ids_text
 
