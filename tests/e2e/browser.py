@@ -14,7 +14,7 @@ from collections.abc import Iterator
 import pytest
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
-PAGE_TIMEOUT_MS = 60_000  # a cold page on two shared cores takes seconds
+PAGE_TIMEOUT_MS = 60_000  # a cold page on a loaded machine takes seconds
 
 try:
     from playwright.sync_api import sync_playwright

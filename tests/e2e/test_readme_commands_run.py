@@ -103,7 +103,7 @@ from tests.e2e.test_restart import Server
 from tests.service.test_readme_commands import readme_commands
 
 REPO = Path(__file__).resolve().parents[2]
-SEED_TIMEOUT_S = 420  # 17 stage jobs on 2 shared cores; about a minute when the machine is quiet
+SEED_TIMEOUT_S = 420  # 17 stage jobs, with room for a loaded machine
 DIR = "out"  # the README's DIR, relative to the working directory
 
 # Reach, state observations, the nano model: 8 trainings of 30 steps and 8 evaluations of 2 episodes with a

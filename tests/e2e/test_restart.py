@@ -23,7 +23,7 @@ from tests.e2e.specs import sweep_experiment, sweep_yaml
 from tests.workers.conftest import free_port
 from workers.tracking import RUN_KEY_TAG
 
-START_TIMEOUT_S = 120  # importing torch, Ray and MLflow and starting Ray on 2 shared cores
+START_TIMEOUT_S = 120  # importing torch, Ray and MLflow and starting Ray, with room for a loaded machine
 SWEEP_TIMEOUT_S = 240
 LEASE_S = 6.0
 
