@@ -101,7 +101,7 @@ def tabulate(request: FitRequest, runs: Sequence[tuple[int, dict[str, Any], dict
 
 
 def factor_value(name: str, run_id: int, spec: dict[str, Any], metrics: dict[str, float], index: int = 0) -> float:
-    """One run's value of factor `name` (module doc)."""
+    """One run's value of factor `name` (the factors in `service.fits`'s doc)."""
     try:
         return _factor_value(name, run_id, spec, metrics, index)
     except (KeyError, TypeError, ValueError) as error:

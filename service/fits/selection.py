@@ -21,7 +21,7 @@ MAX_FIT_RUNS = 10_000  # runs one fit may use
 
 
 def select_runs(session: Session, request: FitRequest) -> RunTable:
-    """The request's runs, tabulated (see the module doc). Raises before anything is written."""
+    """The request's runs, tabulated (see `service.fits`'s doc). Raises before anything is written."""
     if request.sweep_id is not None and session.get(Sweep, request.sweep_id) is None:
         raise UnknownSelection(f"sweep {request.sweep_id} not found")
     conditions = _conditions(session, request)
