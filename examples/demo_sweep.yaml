@@ -12,7 +12,7 @@
 # docs/results-summary.md holds the full recipe's figures.
 # No action proposal (ModelConfig.action_proposal, on by default in state mode): its fit gets only the
 # training's 300 steps here, and with it mini's hierarchical runs did worse and L showed no effect
-# (results log §5).
+# (docs/results.md#the-demo).
 name: demo-reach-levels2
 base:
   task: reach
@@ -22,7 +22,7 @@ base:
   train: {steps: 300, batch_size: 64, log_every: 10, checkpoint_every: 100, device: cpu}
   planner: {kind: hierarchical, device: cpu}
   evaluation: {episodes: 8, media_episodes: 1, diversity_goals: 0, prediction_windows: 32}
-  resources:  # one core per stage, so two stages share this machine's two cores
+  resources:  # one core per stage, so two stages share a two-core machine
     collect: {num_cpus: 1, memory_mb: 1024}
     train: {num_cpus: 1, memory_mb: 2048}
     evaluate: {num_cpus: 1, memory_mb: 1024}

@@ -1,4 +1,4 @@
-"""Compute accounting of a stage (issue 17 §4): wall time, CPU-seconds and GPU-seconds, and the
+"""Compute accounting of a stage: wall time, CPU-seconds and GPU-seconds, and the
 training step's FLOPs. The stage measures what it knows; the worker and the service store it.
 
     meter = ComputeMeter()                        # started: a clock and the process's CPU time

@@ -9,7 +9,7 @@ not sit between the training curves:
     eval/NAME           the evaluation's summary (step: the number of episodes)
     eval/episode/NAME   one point per episode (step: the episode's index); the evaluate stage
                         reports these as `episode_NAME` (hjepa_core.evaluation.evaluate)
-    compute/NAME        what the stages cost (issue 17 §4, `hjepa_core.compute`), whichever stage
+    compute/NAME        what the stages cost (compute accounting, `hjepa_core.compute`), whichever stage
                         logs it: `STAGE_wall_s`, `STAGE_cpu_s`, `STAGE_gpu_s` for collect, train
                         and evaluate (logged once, at the stage's last step), and the training's
                         `flops_per_step` and `flops_total`

@@ -24,7 +24,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None, **kwargs) 
     """Connect this process to Ray once and return `ray.cluster_resources()`.
 
     `address` (or RAY_ADDRESS) names an existing cluster; without one a local Ray starts with
-    `num_cpus` CPUs (default: all of this machine's) and no dashboard. Extra keyword arguments go
+    `num_cpus` CPUs (default: all of the host's) and no dashboard. Extra keyword arguments go
     to `ray.init` (e.g. `object_store_memory`)."""
     if not ray.is_initialized():
         # ray.init replaces the process's SIGTERM handler with one that exits on the spot, from
@@ -38,7 +38,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None, **kwargs) 
             ray.init(address=address, namespace=NAMESPACE, runtime_env=runtime_env, **kwargs)
         else:
             ray.init(
-                address="local",  # never attach by surprise to a `ray start` cluster found on this machine
+                address="local",  # never attach by surprise to a `ray start` cluster found on this host
                 num_cpus=num_cpus or os.cpu_count(),
                 include_dashboard=False,
                 namespace=NAMESPACE,

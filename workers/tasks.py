@@ -19,7 +19,7 @@ its staging directory. Each task body is also a plain function (`*_stage`) that 
 Ray retries a task once by itself when its worker process dies (`max_retries=1`); every other
 failure returns to the caller, whose queue decides about retrying.
 
-Compute (issue 17 §4): each stage measures itself. A collection's is the sum of its shard tasks'
+Compute accounting: each stage measures itself. A collection's is the sum of its shard tasks'
 (each writes `compute-shard-NNNNN.json` beside its shard, kept in the dataset) and its finalize
 task's; a training's is what its final checkpoint recorded (the trainer's count, over resumed
 attempts, with the FLOPs, which join its metrics: `flops_per_step`, `flops_total`); an

@@ -7,19 +7,19 @@
 # the runs the tables have in common are the same stage work: one collection per task, and one training
 # per (model, seed) whatever the planner and whichever tables use it (stage keys, hjepa_core/configs/stages.py).
 #
-# cpu: a small CPU machine: 218 runs in 10 sweeps, 263 distinct jobs (3 collections, 65 trainings, 195
+# cpu: a small CPU machine (two cores): 218 runs in 10 sweeps, 263 distinct jobs (3 collections, 65 trainings, 195
 #   evaluations; `hjepa study paper --scale cpu --dry-run` lists them). STATE mode, which the tables allow
 #   (they compare planners, sizes, data and ablations, not the encoder). The data, the model and the
 #   training are the CPU recipe's, the commands' defaults (1,000 trajectories of the scripted expert, from
 #   which the action proposal learns the approach around the block; `micro` with the per-frame latent and
 #   latent macro-actions, 3,000 steps at batch 64), written out here so that the study does not move when a
 #   default does. 10 episodes per seed; 5 seeds in Tables I-IV (the paper reports σ in I, III and IV), 3 for
-#   Table V's ablations (table5_ablations.yaml). Its measured time: docs/report.md, "The study, run here".
+#   Table V's ablations (table5_ablations.yaml). Its measured time: docs/report.md#cpu-study-run.
 # paper: Table VII and the paper presets, for a Ray cluster with GPUs: 64x64 pixels, 200,000 trajectories
 #   (Table IV: 100 % = 200k), the stacked-frame encoder (k = 4 frames, proprio with velocity), hier_k4,
 #   100,000 steps at batch 128 with AdamW lr 2e-4 (EMA 0.996 and CEM 64/4/3 over 8 steps are the
 #   defaults), CUDA with mixed precision (examples/recipes/paper_train.yaml). 200k trajectories of 100
-#   64x64 frames are ~250 GB in memory, hence the train stage's memory; not run on this project's machines.
+#   64x64 frames are ~250 GB in memory, hence the train stage's memory.
 cpu:
   seeds: [0, 1, 2, 3, 4]
   base:
@@ -29,7 +29,7 @@ cpu:
     train: {steps: 3000, batch_size: 64, log_every: 50, checkpoint_every: 1000, device: cpu}
     planner: {device: cpu}
     evaluation: {episodes: 10, media_episodes: 1}
-    resources:  # one core per stage, so two stages share this machine's two cores
+    resources:  # one core per stage, so two stages share a two-core machine
       collect: {num_cpus: 1, memory_mb: 1024}
       train: {num_cpus: 1, memory_mb: 2048}
       evaluate: {num_cpus: 1, memory_mb: 1024}

@@ -10,7 +10,8 @@
 # default final-goal term corrects a weak level 2 on Reach and Push, and leads into the wall on Wall.
 # The last sweep is the paper's own setting (§VII-D): one model trained on a Reach + Push collection
 # (data.tasks), evaluated on both tasks: one more collection and one training per seed. At paper scale
-# only (`only_at`): on the CPU it would add ~0.3 h; its Table II rows then read "not run".
+# only (`only_at`): on the CPU it would add a collection and a training per seed to the study; its Table II
+# rows then read "not run".
 table: II
 sweeps:
   - name: paper-table2

@@ -2,7 +2,7 @@
 # then one `ablations` flag each. Without the level-2 predictor the model has one level, so it is planned
 # flat (its own sweep); the others are planned hierarchically. `hjepa report` gives the collapse
 # detector's verdict per run beside each row. The paper gives no σ for Table V, so at cpu scale its
-# rows run 3 seeds: the set stays inside its 2 hours. The full model's seeds 0-2 share their jobs with
+# rows run 3 seeds, which keeps the CPU study small. The full model's seeds 0-2 share their jobs with
 # Table II's cell, which runs 5, and the report counts that cell's 5 seeds.
 table: V
 sweeps:

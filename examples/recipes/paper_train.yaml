@@ -6,8 +6,8 @@
 # paper's Hierarchical K = 4 preset (about 32 M parameters, Table III) at batch 128, lr 2e-4, mixed
 # precision. The CPU recipe (`hjepa collect --task T` and `hjepa train` with no flags) differs in the
 # observations (state, not pixels), the data (1,000 expert trajectories), the latent (per frame, no
-# velocity: see docs/results.md for why), the preset, the batch and the steps. Not run on this
-# project's CPU machines; the 18 GPU-hours are the paper's figure.
+# velocity: see docs/results.md for why), the preset, the batch and the steps. Sized for GPUs;
+# the 18 GPU-hours are the paper's figure.
 model:
   preset: hier_k4
   frame_stack: 4

@@ -1,4 +1,4 @@
-"""`hjepa fit --csv`: fit the scaling law (Eq. 15) to a table of runs on this machine.
+"""`hjepa fit --csv`: fit the scaling law (Eq. 15) to a table of runs, locally.
 
     hjepa fit --csv runs.csv --target success --transform 1-x --factors P,D,L --episodes episodes
     hjepa fit --csv tests/data/chinchilla_approach3.csv --target loss --factors N,D --objective huber-log

@@ -24,15 +24,16 @@ from hjepa_core.configs.policy import PolicyMix
 from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_TRAJECTORIES
 
 PAPER_TRAJECTORIES = 200_000  # §VII-B; far beyond CPU scale, so not the default
-# The CPU recipe (measured in docs/results-summary.md): state observations, 1,000 trajectories of the
-# scripted experts. From pixels Push does not plan on this machine (the 3,000-step pixel latent does not
-# place the block well enough); the paper's 64x64 pixels and its mixture of random and scripted policies
-# are the paper scale's, set explicitly (examples/paper/scales.yaml).
+# The CPU recipe (measured in docs/results-summary.md#cpu-recipe): state observations, 1,000 trajectories
+# of the scripted experts. From pixels Push does not plan at the CPU recipe's training budget (the 3,000-step
+# pixel latent does not place the block well enough: docs/results.md#push-from-pixels-encoder); the paper's
+# 64x64 pixels and its mixture of random and scripted policies are the paper scale's, set explicitly
+# (examples/paper/scales.yaml).
 DEFAULT_TRAJECTORIES = 1000  # ~60 MiB of state vectors at 100 steps (1.2 GiB as 64x64 pixels)
 DEFAULT_OBS_MODE = "state"
 DEFAULT_POLICY_FRACTIONS = {"scripted": 1.0}  # the action proposal learns the approach from the experts
 DEFAULT_SHARD_SIZE = 25  # trajectories per shard: one unit of (Ray) work, a few seconds to collect
-DEFAULT_COMPRESSION_LEVEL = 6  # zlib default: ~5 ms per 64x64 100-step trajectory, ~50x smaller than raw
+DEFAULT_COMPRESSION_LEVEL = 6  # zlib default: cheap to write, and 64x64 frames shrink about 50x
 
 _ENV_DEFAULTS = EnvConfig.model_fields  # one source of truth for episode_steps and image_size
 # Policies that exist in every task (`scripted` is the expert of each trajectory's own task).

@@ -115,7 +115,7 @@ class ModelConfig(StrictModel):
         None, description="fit the action proposal a_t ≈ pi(z_t, c¹) after training, cloned from the data's "
         "actions toward hindsight goals on the frozen latents (TrainConfig.proposal); planners use it as CEM's "
         "prior. Left out: on for state observations, off for pixels, where the pixel recipe's latent is too "
-        "coarse to clone from and the prior hurts (docs/results.md §12)"
+        "coarse to clone from and the prior hurts (docs/results.md#action-proposal)"
     )
     goal_fusion: GoalFusion = Field(
         "attention", description="concat: goal token joins the sequence; attention: tokens cross-attend (§XIII-A)"

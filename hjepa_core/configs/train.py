@@ -21,9 +21,9 @@ VICREG_PREDICTION_WEIGHT = 25.0
 VICREG_VARIANCE_WEIGHT = 25.0
 VICREG_COVARIANCE_WEIGHT = 1.0
 
-# The CPU recipe (docs/results-summary.md, docs/results.md): 3,000 steps at batch 64 train the per-frame micro model on
-# state observations in about 2.5 minutes on one core, the proposal's fit included (on 64x64 frames: about
-# 8-9 minutes). Table VII's batch is 128 (examples/recipes/paper_train.yaml).
+# The CPU recipe: 3,000 steps at batch 64 train the per-frame micro model on state observations, the
+# proposal's fit included, on one CPU core; 64x64 frames cost several times as much (measured times:
+# docs/results-summary.md#cpu-recipe). Table VII's batch is 128 (examples/recipes/paper_train.yaml).
 CPU_RECIPE_STEPS = 3000
 CPU_RECIPE_BATCH_SIZE = 64
 
@@ -47,7 +47,7 @@ class CollapseConfig(StrictModel):
 
 class ProposalFitConfig(StrictModel):
     """Fitting the action proposal (`hjepa_core.training.proposal`) on the trained world model's frozen
-    latents, after the last step. Not in the paper; chosen on validation seeds (docs/results.md §12)."""
+    latents, after the last step. Not in the paper; chosen on validation seeds (docs/results.md#action-proposal)."""
 
     steps: int = Field(3000, ge=0, le=MAX_STEPS, description="AdamW steps, at most train.steps (a short training "
                        "gets a fit no longer than itself); 0 leaves the model without a proposal")
@@ -63,7 +63,7 @@ class ProposalFitConfig(StrictModel):
 class TrainConfig(StrictModel):
     """Optimisation, loss weights (Eq. 12), EMA schedule (Eq. 8), logging and checkpoints."""
 
-    steps: int = Field(CPU_RECIPE_STEPS, ge=1, le=MAX_STEPS, description="optimizer steps (the CPU recipe: about 2.5 min in state mode, 8-9 on 64x64 pixels)")
+    steps: int = Field(CPU_RECIPE_STEPS, ge=1, le=MAX_STEPS, description="optimizer steps (the CPU recipe's count; its measured time: docs/results-summary.md#cpu-recipe)")
     batch_size: int = Field(
         CPU_RECIPE_BATCH_SIZE, ge=2, le=MAX_BATCH_SIZE, description="Table VII: 128; the CPU recipe: 64 (>= 2 for batch statistics)"
     )

@@ -4,9 +4,9 @@ A goal-conditioned policy on the world model's latents, fitted after the last tr
 behaviour cloning on the frozen latents (`hjepa_core.training.proposal`): the action a_t that the data
 took at z¹_t, given the sub-goal token c¹ of a later observation of the same trajectory. It reads the
 latent and never shapes it: the world model is the same with or without it, and a poor proposal cannot
-harm the energy (though, as CEM's prior, it can harm the plan: docs/results.md §12).
+harm the energy (though, as CEM's prior, it can harm the plan: docs/results.md#action-proposal).
 
-Why it exists (docs/results.md §12): on Push the latent energy cannot see why the pusher should first
+Why it exists (docs/results.md#action-proposal): on Push the latent energy cannot see why the pusher should first
 go around the block, so CEM heads straight for the goal pose and never pushes. The data's own actions
 can: a policy cloned from them goes behind the block and pushes. Planning uses the proposal as a prior
 (`hjepa_core.planning`): each step's CEM starts from the proposal rolled out in the world model, and

@@ -1,4 +1,4 @@
-"""Compute accounting (issue 17 §4) in the science package: the meter, the FLOP counter, what the
+"""Compute accounting in the science package: the meter, the FLOP counter, what the
 trainer records in its checkpoints (over a resume too), and the fitter with compute C as its factor."""
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 State observations take pixels out of the question, so this checks the rest of the learner: the
 per-frame latent without velocity (`ModelConfig.proprio_velocity`), the losses, and the planners'
-energy. Before the latent compared like with like it planned to 10 % here (docs/results.md, the results log).
-About 2 minutes on 2 cores."""
+energy. Before the latent compared like with like it planned to 10 % here (docs/results.md#motion-in-the-latent).
+Slow: it collects, trains and evaluates a model."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The H-JEPA model: configs, presets and parameter counts, shapes, ablations (issue 3)."""
+"""The H-JEPA model: configs, presets and parameter counts, shapes, ablations."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Degenerate bootstrap resamples are skipped and counted; they never fail the fit (issue 18)."""
+"""Degenerate bootstrap resamples are skipped and counted; they never fail the fit."""
 
 from __future__ import annotations
 

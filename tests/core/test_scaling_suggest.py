@@ -1,4 +1,4 @@
-"""The next most informative cell (issue 17 §3) on synthetic sweeps where the answer is known.
+"""The next most informative cell (`hjepa_core.scaling.suggest`) on synthetic sweeps where the answer is known.
 
 Two designs from a known Eq. 15 law:
 - L observed at only two values: alpha_L is not identified, and a run at the third value is what
@@ -100,7 +100,7 @@ def test_the_far_end_of_a_narrow_axis_comes_first(narrow_fits, seed):
 
 
 def test_the_suggestion_beats_a_random_next_cell(narrow_fits):
-    """The done-when of issue 17 §3: refit with the suggested cell's runs, and with a random
+    """The suggestion earns its place: refit with the suggested cell's runs, and with a random
     candidate's, on three data seeds and four random cells each (fixed seeds, common noise)."""
     suggested, random_cells = [], []
     pick = np.random.default_rng(17)

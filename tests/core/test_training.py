@@ -1,5 +1,5 @@
 """Training: EMA (Eq. 8), diagnostics, collapse detection, checkpoints and exact resume, the train
-stage on a small collected dataset, and the `hjepa models` / `hjepa train` commands (issue 3)."""
+stage on a small collected dataset, and the `hjepa models` / `hjepa train` commands."""
 
 from __future__ import annotations
 
@@ -360,7 +360,7 @@ def test_hjepa_train_takes_shapes_from_the_dataset_and_writes_checkpoints(datase
 @pytest.mark.slow
 def test_a_trained_model_uses_its_actions(tmp_path):
     """Rollouts with the true actions predict held-out futures better than with shuffled actions (a
-    model that ignores its actions leaves a planner nothing to choose between). ~3 min on 2 cores."""
+    model that ignores its actions leaves a planner nothing to choose between)."""
     env = EnvConfig(task="push", image_size=IMAGE)
     collect(CollectSpec(env=env, trajectories=64, shard_size=32), tmp_path / "train")
     collect(CollectSpec(env=env, trajectories=16, shard_size=16, data_seed=5), tmp_path / "held_out")

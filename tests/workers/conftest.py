@@ -17,7 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-MLFLOW_START_TIMEOUT_S = 90  # ~8 s on an idle machine; 2 shared cores can make it much slower
+MLFLOW_START_TIMEOUT_S = 90  # generous: on a loaded machine the start can take many times its usual seconds
 
 
 def free_port() -> int:

@@ -106,7 +106,7 @@ def test_scaled_workers_need_no_fixed_names_or_ports(compose):
         assert "artifacts:/data/artifacts" in compose["services"][name]["volumes"]
 
 
-# -- MLflow answers no anonymous request (issue 18 §1) ---------------------------------------
+# -- MLflow answers no anonymous request -------------------------------------------------------
 def test_mlflow_runs_the_basic_auth_app_with_the_scripts_configuration(compose, topology):
     assert topology["commands"]["mlflow"][2:4] == ["--app-name", "basic-auth"]
     mlflow = compose["services"]["mlflow"]

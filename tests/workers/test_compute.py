@@ -1,4 +1,4 @@
-"""Compute accounting in the stage bodies (issue 17 §4), without Ray: each stage reports its wall,
+"""Compute accounting in the stage bodies, without Ray: each stage reports its wall,
 CPU and GPU seconds in its result (a collection its shards' and its finalize's), training its FLOPs
 among its metrics, all logged once to MLflow under compute/; a repeated delivery returns the first's."""
 

@@ -1,6 +1,6 @@
-"""MLflow behind its basic-auth app, as the team deployment runs it (issue 18 §1): a real
+"""MLflow behind its basic-auth app, as the team deployment runs it: a real
 `mlflow server --app-name basic-auth` with the configuration scripts/topology.sh writes. An anonymous
-client gets 401 for every read and write the issue found open; the service's account, handed over by
+client gets 401 for every read and write an app without auth leaves open; the service's account, handed over by
 the settings, tracks a run end to end; a member's account reads but cannot change the sweeps, nor
 create an experiment (`service.mlflow_gate`, the configuration's authorization function)."""
 
@@ -79,7 +79,7 @@ def tracked_run(as_the_service, auth_server) -> str:
 
 
 def _calls(run_id: str, experiment_id: str) -> list[tuple[str, str, dict | None]]:
-    """Each unauthenticated call that issue 18 §1 found answered 200."""
+    """Each unauthenticated call that MLflow without its auth app answers 200."""
     return [
         ("POST", f"{API}/experiments/search", {"max_results": 10}),
         ("POST", f"{API}/runs/search", {"experiment_ids": [experiment_id]}),
