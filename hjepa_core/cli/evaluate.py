@@ -77,7 +77,7 @@ def _default_kind(model: Any | None) -> str:
 def spec_from_args(args: argparse.Namespace, model: Any | None) -> EvalSpec:
     """The EvalSpec of the config file (if any), the checkpoint's env defaults, then the flags."""
     data: dict[str, Any] = yaml.safe_load(args.config.read_text()) if args.config else {}
-    env = {**(_model_defaults(model) if model is not None else {"obs_mode": "state"}), **data.get("env", {})}
+    env = {**(_model_defaults(model) if model is not None else {}), **data.get("env", {})}
     for flag, field in [("task", "task"), ("obs_mode", "obs_mode"), ("image_size", "image_size"),
                         ("episode_steps", "episode_steps")]:
         if getattr(args, flag) is not None:

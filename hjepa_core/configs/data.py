@@ -14,12 +14,13 @@ always `tasks[0]`, so a Reach and a Push experiment over the same mix share one 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from pydantic import AfterValidator, Field, model_serializer, model_validator
 
 from hjepa_core.configs.base import StrictModel
 from hjepa_core.configs.env import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE, EnvConfig, TaskName
+from hjepa_core.configs.observation import DEFAULT_IMAGE_SIZE, DEFAULT_OBS_MODE, ObsMode
 from hjepa_core.configs.policy import PolicyMix
 from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_TRAJECTORIES
 
@@ -30,12 +31,11 @@ PAPER_TRAJECTORIES = 200_000  # §VII-B; far beyond CPU scale, so not the defaul
 # 64x64 pixels and its mixture of random and scripted policies are the paper scale's, set explicitly
 # (examples/paper/scales.yaml).
 DEFAULT_TRAJECTORIES = 1000  # ~60 MiB of state vectors at 100 steps (1.2 GiB as 64x64 pixels)
-DEFAULT_OBS_MODE = "state"
 DEFAULT_POLICY_FRACTIONS = {"scripted": 1.0}  # the action proposal learns the approach from the experts
 DEFAULT_SHARD_SIZE = 25  # trajectories per shard: one unit of (Ray) work, a few seconds to collect
 DEFAULT_COMPRESSION_LEVEL = 6  # zlib default: cheap to write, and 64x64 frames shrink about 50x
 
-_ENV_DEFAULTS = EnvConfig.model_fields  # one source of truth for episode_steps and image_size
+_ENV_DEFAULTS = EnvConfig.model_fields  # one source of truth for episode_steps
 # Policies that exist in every task (`scripted` is the expert of each trajectory's own task).
 MIXED_TASK_POLICIES = frozenset({"random", "scripted", "scripted_reach"})
 
@@ -135,8 +135,8 @@ class DataConfig(TaskMixConfig):
     fraction: float = Field(1.0, gt=0.0, le=1.0, description="nested-prefix share of the collection used")
     policy_mix: PolicyMix = Field(default_factory=lambda: PolicyMix(fractions=DEFAULT_POLICY_FRACTIONS))
     episode_steps: int = Field(_ENV_DEFAULTS["episode_steps"].default, ge=1)
-    image_size: int = Field(_ENV_DEFAULTS["image_size"].default, ge=MIN_IMAGE_SIZE, le=MAX_IMAGE_SIZE)
-    obs_mode: Literal["pixels", "state"] = DEFAULT_OBS_MODE
+    image_size: int = Field(DEFAULT_IMAGE_SIZE, ge=MIN_IMAGE_SIZE, le=MAX_IMAGE_SIZE)
+    obs_mode: ObsMode = DEFAULT_OBS_MODE
     data_seed: int = Field(0, ge=0, le=MAX_DATA_SEED)
     shard_size: int = Field(DEFAULT_SHARD_SIZE, ge=1, le=MAX_TRAJECTORIES)
     tasks: TaskMix = Field(

@@ -11,6 +11,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from hjepa_core.configs.base import StrictModel
+from hjepa_core.configs.observation import DEFAULT_IMAGE_SIZE, DEFAULT_OBS_MODE, ObsMode
 
 Vec3 = tuple[float, float, float]
 
@@ -24,11 +25,12 @@ TaskName = Literal["reach", "push", "wall"]
 
 
 class EnvConfig(StrictModel):
-    """One tabletop task. Paper defaults: 64x64 RGB, 7-d proprio, 4-d actions, 100 steps."""
+    """One tabletop task: 7-d proprio, 4-d actions, 100 steps (paper defaults), observed as the default experiment
+    observes (`hjepa_core.configs.observation`: state; pixels are Table VII's 64x64 RGB)."""
 
     task: TaskName
-    obs_mode: Literal["pixels", "state"] = "pixels"
-    image_size: int = Field(64, ge=MIN_IMAGE_SIZE, le=MAX_IMAGE_SIZE, description="square RGB side, pixels")
+    obs_mode: ObsMode = DEFAULT_OBS_MODE
+    image_size: int = Field(DEFAULT_IMAGE_SIZE, ge=MIN_IMAGE_SIZE, le=MAX_IMAGE_SIZE, description="square RGB side, pixels")
     episode_steps: int = Field(100, ge=1, le=10_000, description="control steps before truncation")
 
     # Control: a in [-1, 1]^4 moves the end-effector by max_step_m * a[:3] per control step.

@@ -39,14 +39,13 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from hjepa_core.configs.base import StrictModel
+from hjepa_core.configs.observation import DEFAULT_IMAGE_SIZE, DEFAULT_OBS_MODE, ObsMode
 from hjepa_core.configs.presets import PRESETS
 
 Backbone = Literal["conv", "vit"]
 GoalFusion = Literal["concat", "attention"]
-ObsMode = Literal["pixels", "state"]
 
 MAX_LEVELS = 3  # Appendix B
-PAPER_IMAGE_SIZE = 64  # Table VII
 PAPER_FRAME_STACK = 4  # Table VII
 # The CPU recipe's latent is per frame: one frame, and proprio without the end-effector velocity, so the
 # latent of a moving observation compares like with like with the still goal's (see `proprio_velocity`).
@@ -129,8 +128,8 @@ class ModelConfig(StrictModel):
         "Off by default: the goal is still, so a latent that carries motion ranks every moving candidate "
         "far from it (the energy-landscape probe, `hjepa_core.evaluation.probe`)",
     )
-    obs_mode: ObsMode = "pixels"
-    image_size: int = Field(PAPER_IMAGE_SIZE, ge=8, description="square frame side in pixels")
+    obs_mode: ObsMode = DEFAULT_OBS_MODE
+    image_size: int = Field(DEFAULT_IMAGE_SIZE, ge=8, description="square frame side in pixels")
     action_dim: int = Field(PAPER_ACTION_DIM, ge=1)
     proprio_dim: int = Field(PAPER_PROPRIO_DIM, ge=1)
     state_dim: int | None = Field(None, ge=1, description="state mode: size of `state`; None = take the dataset's")

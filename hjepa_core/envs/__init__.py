@@ -2,7 +2,7 @@
 Gymnasium API.
 
 Importing this package registers `hjepa/Reach-v0`, `hjepa/Push-v0` and `hjepa/Wall-v0`; keyword arguments of
-`gymnasium.make` are EnvConfig fields (`gymnasium.make("hjepa/Push-v0", obs_mode="state")`).
+`gymnasium.make` are EnvConfig fields (`gymnasium.make("hjepa/Push-v0", obs_mode="pixels")`).
 Rendering is headless: `MUJOCO_GL` defaults to `egl` (set it before this import to choose
 another backend). Layouts and action semantics: tabletop.py.
 """

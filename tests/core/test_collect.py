@@ -17,10 +17,10 @@ from hjepa_core.configs.policy import PolicyMix
 from hjepa_core.configs.seeds import MAX_DATA_SEED, MAX_TRAJECTORIES
 from hjepa_core.data import collect, collect_shard, finalize, open_dataset, policy_name, shard_count
 
-TINY = EnvConfig(task="reach", image_size=16, episode_steps=10)
+TINY = EnvConfig(task="reach", obs_mode="pixels", image_size=16, episode_steps=10)
 SPEC = CollectSpec(env=TINY, trajectories=6, shard_size=2)
 # for the kill test: enough shards that the process is still busy when shard 0 lands
-KILL_SPEC = CollectSpec(env=EnvConfig(task="push", image_size=16, episode_steps=30), trajectories=40, shard_size=2)
+KILL_SPEC = CollectSpec(env=EnvConfig(task="push", obs_mode="pixels", image_size=16, episode_steps=30), trajectories=40, shard_size=2)
 
 
 def shard_bytes(out):

@@ -38,7 +38,7 @@ def random_actions(n: int, seed: int = 0) -> np.ndarray:
 
 @pytest.mark.parametrize("task", ["reach", "push"])
 def test_same_seed_gives_the_same_episode_bit_for_bit(task):
-    cfg = EnvConfig(task=task, image_size=SMALL)
+    cfg = EnvConfig(task=task, obs_mode="pixels", image_size=SMALL)
     actions = random_actions(15)
     first, second = make_env(cfg), make_env(cfg)
     run_a = rollout(first, 7, actions)
@@ -173,7 +173,7 @@ def test_reset_draws_documented_placements():
 
 @pytest.mark.parametrize("task", ["reach", "push"])
 def test_goal_observation_shows_the_goal_and_leaves_the_episode_alone(task):
-    cfg = EnvConfig(task=task, image_size=SMALL)
+    cfg = EnvConfig(task=task, obs_mode="pixels", image_size=SMALL)
     env, twin = make_env(cfg), make_env(cfg)
     actions = random_actions(6, seed=5)
     obs, _ = env.reset(seed=11)
@@ -221,7 +221,7 @@ def test_goal_observation_shows_the_goal_and_leaves_the_episode_alone(task):
 
 
 def test_sim_state_round_trip_reproduces_the_rollout():
-    cfg = EnvConfig(task="push", image_size=SMALL)
+    cfg = EnvConfig(task="push", obs_mode="pixels", image_size=SMALL)
     source = make_env(cfg)
     obs, _ = source.reset(seed=5)
     policy = make_policy("scripted", source, np.random.default_rng(5))

@@ -11,6 +11,7 @@ from hjepa_core.configs.presets import CPU_PRESETS, PAPER_PRESETS, PAPER_TOLERAN
 from hjepa_core.models import HJEPA, count_parameters, parameter_count
 
 IMAGE = 32  # small frames keep the CPU tests fast
+PIXELS = {"obs_mode": "pixels"}  # these tests build frame encoders; a bare config observes state
 B, N, H = 3, 5, 6
 
 
@@ -25,7 +26,7 @@ def one_thread():
 
 def build(preset: str = "nano", ablations: AblationConfig | None = None, **overrides) -> HJEPA:
     torch.manual_seed(0)
-    model = HJEPA(ModelConfig(preset=preset, image_size=IMAGE, **overrides), ablations)
+    model = HJEPA(ModelConfig(**{"preset": preset, "image_size": IMAGE, **PIXELS, **overrides}), ablations)
     return model.eval()
 
 
@@ -47,7 +48,7 @@ def observation(model: HJEPA, batch: int = B, seed: int = 0) -> dict[str, torch.
 @pytest.mark.parametrize("name", PAPER_PRESETS)
 def test_paper_presets_match_table_iii_within_tolerance(name):
     preset = PRESETS[name]
-    params = parameter_count(ModelConfig(preset=name, macro_action_dim=0))  # Table III's: no macro-actions
+    params = parameter_count(ModelConfig(preset=name, macro_action_dim=0, **PIXELS))  # Table III's: no macro-actions
     assert abs(params / (preset.paper_params_m * 1e6) - 1) <= PAPER_TOLERANCE, params
     levels = 2 if name.startswith("hier") else 1
     cfg = ModelConfig(preset=name)
@@ -56,7 +57,7 @@ def test_paper_presets_match_table_iii_within_tolerance(name):
 
 
 def test_cpu_presets_span_the_cpu_scale_and_grow():
-    counts = [parameter_count(ModelConfig(preset=name)) for name in CPU_PRESETS]
+    counts = [parameter_count(ModelConfig(preset=name, **PIXELS)) for name in CPU_PRESETS]
     assert counts == sorted(counts)
     assert 50_000 <= counts[0] and counts[-1] <= 2_500_000
 
@@ -72,7 +73,7 @@ def test_parameter_count_is_the_instantiated_online_modules_without_ema_copies()
     every = sum(p.numel() for p in model.parameters())
     target = sum(p.numel() for p in [*model.target_encoder.parameters(), *model.target_lifts.parameters()])
     assert count_parameters(model) == every - target
-    assert parameter_count(ModelConfig(preset="micro", image_size=IMAGE)) == count_parameters(model)
+    assert parameter_count(ModelConfig(preset="micro", image_size=IMAGE, **PIXELS)) == count_parameters(model)
     assert all(not p.requires_grad for p in model.target_encoder.parameters())
 
 
@@ -101,7 +102,7 @@ def test_cpu_preset_shapes(name):
 
 
 def test_paper_preset_vit_shapes():
-    model = HJEPA(ModelConfig(preset="hier_k8")).eval()
+    model = HJEPA(ModelConfig(preset="hier_k8", **PIXELS)).eval()
     with torch.no_grad():
         z1 = model.encode(observation(model, batch=2))
         assert z1.shape == (2, 512)
@@ -164,7 +165,7 @@ def test_bad_inputs_name_what_is_wrong():
 )
 def test_invalid_model_configs_name_the_field(fields, named):
     with pytest.raises(ValidationError, match=named):
-        ModelConfig(**fields)
+        ModelConfig(**PIXELS, **fields)
 
 
 def test_preset_overrides_and_round_trip():
@@ -172,6 +173,38 @@ def test_preset_overrides_and_round_trip():
     assert cfg.latent_dims == (64,) and cfg.predictor_dim == 64
     assert ModelConfig.model_validate_json(cfg.model_dump_json()) == cfg
     assert ModelConfig().preset == "micro"  # the CPU default preset
+
+
+def test_a_bare_model_config_is_the_default_experiments_model():
+    from hjepa_core.configs.experiment import ExperimentSpec
+    from hjepa_core.configs.observation import DEFAULT_IMAGE_SIZE, DEFAULT_OBS_MODE
+
+    for task in ("reach", "push", "wall"):
+        assert ExperimentSpec(task=task, env={"task": task}).model == ModelConfig()
+    bare = ModelConfig()
+    assert (bare.obs_mode, bare.image_size, bare.action_proposal) == (DEFAULT_OBS_MODE, DEFAULT_IMAGE_SIZE, True)
+    pixels = ExperimentSpec(task="push", env={"task": "push"}, data={"obs_mode": "pixels"}).model
+    assert pixels == ModelConfig(obs_mode="pixels") and not pixels.action_proposal
+
+
+# Resolved configs as checkpoints and stored specs hold them, written when a bare ModelConfig observed pixels.
+STORED_MICRO = {
+    "action_dim": 4, "backbone": "conv", "conv_channels": [16, 32, 32], "encoder_depth": 0, "encoder_dim": 64,
+    "encoder_heads": 1, "frame_stack": 1, "goal_fusion": "attention", "image_size": 64, "inverse_dynamics": True,
+    "latent_dims": [64, 32], "latent_tokens": 1, "levels": 2, "macro_action_dim": 8, "mlp_ratio": 2.0,
+    "patch_size": 8, "predictor_depth": 2, "predictor_dim": 64, "predictor_heads": 4, "preset": "micro",
+    "proprio_dim": 7, "proprio_velocity": False, "state_dim": None, "stride": 4,
+}
+
+
+@pytest.mark.parametrize(("obs_mode", "proposal"), [("pixels", False), ("state", True)])
+def test_stored_model_configs_load_unchanged(obs_mode, proposal):
+    """A stored config names its observation and proposal, so the defaults do not move what it means."""
+    stored = {**STORED_MICRO, "obs_mode": obs_mode, "action_proposal": proposal}
+    loaded = ModelConfig.model_validate(stored)
+    assert loaded.model_dump(mode="json") == stored
+    assert parameter_count(loaded.model_copy(update={"state_dim": 17})) == parameter_count(
+        ModelConfig(preset="micro", obs_mode=obs_mode, state_dim=17))
 
 
 # ---------------------------------------------------------------- ablations (Table V)

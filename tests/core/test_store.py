@@ -13,7 +13,7 @@ from hjepa_core.data import CorruptShardError, collect, open_dataset, prefix_cou
 from hjepa_core.data.store import encode_shard, read_shard, sha256_file, write_shard
 from hjepa_core.envs import make_env
 
-TINY = EnvConfig(task="push", image_size=16, episode_steps=12)
+TINY = EnvConfig(task="push", obs_mode="pixels", image_size=16, episode_steps=12)
 SPEC = CollectSpec(env=TINY, trajectories=8, shard_size=3)  # shards of 3, 3, 2 trajectories
 
 

@@ -50,7 +50,7 @@ def one_thread():
 def dataset(tmp_path_factory) -> Path:
     """A small Push dataset collected with the project's own collector (32x32 frames)."""
     out = tmp_path_factory.mktemp("data") / "push"
-    spec = CollectSpec(env=EnvConfig(task="push", image_size=IMAGE, episode_steps=30), trajectories=12, shard_size=6)
+    spec = CollectSpec(env=EnvConfig(task="push", obs_mode="pixels", image_size=IMAGE, episode_steps=30), trajectories=12, shard_size=6)
     collect(spec, out)
     return out
 
@@ -58,7 +58,7 @@ def dataset(tmp_path_factory) -> Path:
 def spec(steps: int, batch: int = 32, action_proposal: bool = False, **train_fields) -> TrainSpec:
     train_fields.setdefault("log_every", 10)
     return TrainSpec(
-        model=ModelConfig(preset="nano", image_size=IMAGE, action_proposal=action_proposal),
+        model=ModelConfig(preset="nano", obs_mode="pixels", image_size=IMAGE, action_proposal=action_proposal),
         train=TrainConfig(steps=steps, batch_size=batch, **train_fields),
         seed=3,
     )
@@ -230,7 +230,7 @@ def test_resume_refuses_another_spec(dataset, tmp_path):
     ],
 )
 def test_a_dataset_that_does_not_fit_the_model_fails_before_training(dataset, tmp_path, model, named):
-    bad = TrainSpec(model=ModelConfig(preset="nano", **{"image_size": IMAGE, **model}), train=TrainConfig(steps=2))
+    bad = TrainSpec(model=ModelConfig(preset="nano", **{"obs_mode": "pixels", "image_size": IMAGE, **model}), train=TrainConfig(steps=2))
     with pytest.raises(ValueError, match=named):
         train(bad, dataset, tmp_path / "out")
     assert not (tmp_path / "out").exists()
@@ -252,7 +252,7 @@ def test_no_var_reg_drops_exactly_the_variance_term(dataset):
     losses = {}
     for flag in (False, True):
         torch.manual_seed(0)
-        model = HJEPA(ModelConfig(preset="nano", image_size=IMAGE), AblationConfig(no_var_reg=flag))
+        model = HJEPA(ModelConfig(preset="nano", obs_mode="pixels", image_size=IMAGE), AblationConfig(no_var_reg=flag))
         torch.manual_seed(1)
         losses[flag] = compute_losses(model, batch, cfg)
     assert losses[True].terms["var"] == losses[False].terms["var"] > 0
@@ -282,7 +282,7 @@ def synthetic_state_dataset(trajectories: int = 6, steps: int = 24, state_dim: i
 )
 def test_every_configuration_trains_all_its_online_parameters(dataset, model, ablations):
     run_spec = TrainSpec(
-        model=ModelConfig(preset="nano", image_size=IMAGE, **model),
+        model=ModelConfig(**{"preset": "nano", "obs_mode": "pixels", "image_size": IMAGE, **model}),
         ablations=AblationConfig(**ablations),
         train=TrainConfig(batch_size=16, goal_dropout=0.5, teacher_forcing_steps=2),
     )
@@ -307,6 +307,9 @@ def test_every_configuration_trains_all_its_online_parameters(dataset, model, ab
 
 
 def test_hjepa_models_lists_every_preset_as_json(capsys):
+    from hjepa_core.configs.experiment import ExperimentSpec
+    from hjepa_core.envs.tabletop import STATE_DIM
+    from hjepa_core.models import parameter_count
     from service.cli import main
 
     assert main(["models", "--json"]) == 0
@@ -315,7 +318,10 @@ def test_hjepa_models_lists_every_preset_as_json(capsys):
     assert set(by_name) == {"nano", "micro", "mini", "tiny", "small", "base", "hier_k4", "hier_k8"}
     assert by_name["hier_k8"]["levels"] == 2 and by_name["hier_k8"]["K"] == 8 and by_name["tiny"]["K"] is None
     assert all(isinstance(r["params"], int) and r["params"] > 0 for r in rows)
-    assert {r["input"] for r in rows} == {"64x64 pixels"}
+    # P of the default run's model: the default experiment observes state, and so does a bare ModelConfig
+    assert {r["input"] for r in rows} == {f"{STATE_DIM}-d state"}
+    default_model = ExperimentSpec(task="push", env={"task": "push"}).model
+    assert by_name["micro"]["params"] == parameter_count(default_model.model_copy(update={"state_dim": STATE_DIM}))
 
 
 def test_hjepa_models_says_which_input_p_was_counted_for(capsys):
@@ -329,11 +335,17 @@ def test_hjepa_models_says_which_input_p_was_counted_for(capsys):
     assert out[0] == f"P: trainable parameters at {STATE_DIM}-d state input"
     rows = {r["name"]: r for r in json.loads(out[-1])}
     state_micro = parameter_count(ModelConfig(preset="micro", obs_mode="state", state_dim=STATE_DIM))
-    assert rows["micro"]["params"] == state_micro < parameter_count(ModelConfig(preset="micro"))
 
-    assert main(["models", "--image-size", "32", "--json"]) == 0
+    assert main(["models", "--obs-mode", "pixels"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "P: trainable parameters at 64x64 pixels input"
+    pixels = {r["name"]: r for r in json.loads(out[-1])}
+    assert rows["micro"]["params"] == state_micro < pixels["micro"]["params"]
+    assert pixels["micro"]["params"] == parameter_count(ModelConfig(preset="micro", obs_mode="pixels"))
+
+    assert main(["models", "--image-size", "32", "--json"]) == 0  # a frame side asks for pixels
     small = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
-    assert small["micro"]["params"] == parameter_count(ModelConfig(preset="micro", image_size=32))
+    assert small["micro"]["params"] == parameter_count(ModelConfig(preset="micro", obs_mode="pixels", image_size=32))
     assert main(["models", "--image-size", "30"]) == 2  # no conv stack halves 30 three times
     assert "--image-size 30: image_size: 30 is not divisible" in capsys.readouterr().err
 
@@ -361,10 +373,10 @@ def test_hjepa_train_takes_shapes_from_the_dataset_and_writes_checkpoints(datase
 def test_a_trained_model_uses_its_actions(tmp_path):
     """Rollouts with the true actions predict held-out futures better than with shuffled actions (a
     model that ignores its actions leaves a planner nothing to choose between)."""
-    env = EnvConfig(task="push", image_size=IMAGE)
+    env = EnvConfig(task="push", obs_mode="pixels", image_size=IMAGE)
     collect(CollectSpec(env=env, trajectories=64, shard_size=32), tmp_path / "train")
     collect(CollectSpec(env=env, trajectories=16, shard_size=16, data_seed=5), tmp_path / "held_out")
-    run_spec = TrainSpec(model=ModelConfig(preset="nano", image_size=IMAGE), train=TrainConfig(steps=800))
+    run_spec = TrainSpec(model=ModelConfig(preset="nano", obs_mode="pixels", image_size=IMAGE), train=TrainConfig(steps=800))
     model = load_model(train(run_spec, tmp_path / "train", tmp_path / "run"))
 
     k = model.frame_stack
@@ -393,7 +405,7 @@ def test_the_proposal_planner_acts_a_real_fitted_proposal_in_closed_loop(trained
     final, _, _ = trained
     model = load_model(final)
     assert model.frame_stack == 1  # so each observation alone is the planner's history
-    env = make_env(EnvConfig(task="push", image_size=IMAGE, episode_steps=5))
+    env = make_env(EnvConfig(task="push", obs_mode="pixels", image_size=IMAGE, episode_steps=5))
     log = run_episode(env, make_planner(PlannerConfig(kind="proposal"), model), seed=trajectory_seed(7, 0), record=True)
     goal = model.lift(model.encode_goal(ObservationStack.repeat(log.goal, model.frame_stack).batch()), 2, target=True)
     with torch.no_grad():
@@ -408,7 +420,7 @@ def test_the_proposal_planner_acts_a_real_fitted_proposal_in_closed_loop(trained
 
     evaluation = EvalConfig(episodes=1, media_episodes=0, diversity_goals=0, prediction_windows=0,
                             probe=ProbeConfig(states=2))
-    results = {kind: evaluate_model(EvalSpec(env=EnvConfig(task="push", image_size=IMAGE, episode_steps=5),
+    results = {kind: evaluate_model(EvalSpec(env=EnvConfig(task="push", obs_mode="pixels", image_size=IMAGE, episode_steps=5),
                                              planner=PlannerConfig(kind=kind), evaluation=evaluation), model)
                for kind in ("proposal", "flat")}
     assert results["proposal"]["planner"] == "proposal"
@@ -432,7 +444,7 @@ def test_fitting_the_proposal_leaves_the_world_model_untouched_and_learns_the_ac
     fitted proposal's error ends below that of proposing the data's mean action (which an untrained tanh head
     does not reach; this data's random-policy trajectories keep any proposal far from exact)."""
     data = open_dataset(dataset)
-    config = check_dataset(ModelConfig(preset="nano", image_size=IMAGE), data)
+    config = check_dataset(ModelConfig(preset="nano", obs_mode="pixels", image_size=IMAGE), data)
     torch.manual_seed(0)
     net = HJEPA(config)
     before = {name: t.clone() for name, t in net.state_dict().items()}
