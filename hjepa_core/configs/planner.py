@@ -145,6 +145,11 @@ class Level2PlanConfig(StrictModel):
     )
 
 
+# The manual MPC's CEM: its own defaults, tuned with its costs (MPCConfig), not Table VII's of the learned
+# planners. A copy is each MPCConfig's default, so that one config's change never reaches another.
+MPC_CEM = CEMConfig(samples=128, elites=8, iterations=4, horizon=15, std_init=0.6)
+
+
 class ReachCostConfig(StrictModel):
     """Hand-engineered Reach cost: distance of the end-effector to the target."""
 
@@ -185,9 +190,7 @@ class MPCConfig(StrictModel):
     walk around the block) took Push from 92.5 % to 100 % of 40 tuning episodes.
     """
 
-    cem: CEMConfig = Field(
-        default_factory=lambda: CEMConfig(samples=128, elites=8, iterations=4, horizon=15, std_init=0.6)
-    )
+    cem: CEMConfig = Field(default_factory=MPC_CEM.model_copy)
     reach: ReachCostConfig = Field(default_factory=ReachCostConfig)
     push: PushCostConfig = Field(default_factory=PushCostConfig)
     contact: ContactModelConfig = Field(default_factory=ContactModelConfig)

@@ -138,3 +138,15 @@ def test_unknown_planner_fields_and_kinds_are_rejected():
         PlannerConfig(cem={"samplez": 3})
     with pytest.raises(ValidationError, match="distance"):
         PlannerConfig(objective={"distance": "cosine"})
+
+
+def test_the_mpc_has_cem_defaults_of_its_own():
+    """The manual MPC's CEM is one named object, apart from the learned planners' Table VII defaults; each
+    planner config gets its own copy of it."""
+    from hjepa_core.configs.planner import MPC_CEM
+
+    planner = PlannerConfig()
+    assert planner.mpc.cem == MPC_CEM != planner.cem == CEMConfig()
+    assert (MPC_CEM.samples, MPC_CEM.elites, MPC_CEM.iterations, MPC_CEM.horizon, MPC_CEM.std_init) == (128, 8, 4, 15, 0.6)
+    planner.mpc.cem.samples = 16
+    assert MPC_CEM.samples == PlannerConfig().mpc.cem.samples == 128
