@@ -40,98 +40,37 @@ PAPER_TOLERANCE = 0.15  # presets must lie within ±15 % of Table III's count
 _VIT = dict(backbone="vit", patch_size=8, encoder_depth=6, predictor_depth=4, mlp_ratio=4.0, conv_channels=(32, 64))
 _CONV = dict(encoder_depth=0, encoder_heads=1, patch_size=8, mlp_ratio=2.0, backbone="conv")
 
+
+def _cpu(name: str, latent_dims: tuple[int, int, int], conv_channels: tuple[int, ...], predictor: tuple[int, int, int],
+         latent_tokens: int, description: str) -> Preset:
+    """A CPU preset: two levels, K = 4, the conv backbone as wide as level 1's latent; `predictor` is (width,
+    depth, heads)."""
+    predictor_dim, predictor_depth, predictor_heads = predictor
+    sizes = dict(_CONV, levels=2, stride=4, latent_dims=latent_dims, encoder_dim=latent_dims[0],
+                 conv_channels=conv_channels, predictor_dim=predictor_dim, predictor_depth=predictor_depth,
+                 predictor_heads=predictor_heads, latent_tokens=latent_tokens)
+    return Preset(name, "cpu", sizes, description=description)
+
+
+def _paper(name: str, levels: int, stride: int, encoder: tuple[int, int], predictor: tuple[int, int],
+           params_m: float, description: str) -> Preset:
+    """A Table III variant: the §VII-F ViT with Table VII's latents; `encoder` and `predictor` are (width, heads)."""
+    (encoder_dim, encoder_heads), (predictor_dim, predictor_heads) = encoder, predictor
+    sizes = dict(_VIT, levels=levels, stride=stride, latent_dims=(512, 256, 128), encoder_dim=encoder_dim,
+                 encoder_heads=encoder_heads, predictor_dim=predictor_dim, predictor_heads=predictor_heads,
+                 latent_tokens=4)
+    return Preset(name, "paper", sizes, paper_params_m=params_m, description=description)
+
+
 _TABLE = [
-    Preset(
-        "nano",
-        "cpu",
-        dict(
-            _CONV,
-            levels=2,
-            stride=4,
-            latent_dims=(32, 16, 16),
-            encoder_dim=32,
-            conv_channels=(8, 16, 16),
-            predictor_dim=32,
-            predictor_depth=1,
-            predictor_heads=2,
-            latent_tokens=1,
-        ),
-        description="smallest CPU preset (about 0.1 M): tests and quick sweeps",
-    ),
-    Preset(
-        "micro",
-        "cpu",
-        dict(
-            _CONV,
-            levels=2,
-            stride=4,
-            latent_dims=(64, 32, 32),
-            encoder_dim=64,
-            conv_channels=(16, 32, 32),
-            predictor_dim=64,
-            predictor_depth=2,
-            predictor_heads=4,
-            latent_tokens=1,
-        ),
-        description="CPU default preset (planning benchmark, demo)",
-    ),
-    Preset(
-        "mini",
-        "cpu",
-        dict(
-            _CONV,
-            levels=2,
-            stride=4,
-            latent_dims=(128, 64, 64),
-            encoder_dim=128,
-            conv_channels=(32, 64, 64),
-            predictor_dim=128,
-            predictor_depth=2,
-            predictor_heads=4,
-            latent_tokens=2,
-        ),
-        description="largest CPU preset (about 2 M)",
-    ),
-    Preset(
-        "tiny",
-        "paper",
-        dict(_VIT, levels=1, stride=4, latent_dims=(512, 256, 128), encoder_dim=256, encoder_heads=4,
-             predictor_dim=256, predictor_heads=4, latent_tokens=4),
-        paper_params_m=12,
-        description="Table III Tiny (1 level)",
-    ),
-    Preset(
-        "small",
-        "paper",
-        dict(_VIT, levels=1, stride=4, latent_dims=(512, 256, 128), encoder_dim=416, encoder_heads=8,
-             predictor_dim=416, predictor_heads=8, latent_tokens=4),
-        paper_params_m=28,
-        description="Table III Small (1 level)",
-    ),
-    Preset(
-        "base",
-        "paper",
-        dict(_VIT, levels=1, stride=4, latent_dims=(512, 256, 128), encoder_dim=640, encoder_heads=8,
-             predictor_dim=576, predictor_heads=8, latent_tokens=4),
-        paper_params_m=60,
-        description="Table III Base (1 level)",
-    ),
-    Preset(
-        "hier_k4",
-        "paper",
-        dict(_VIT, levels=2, stride=4, latent_dims=(512, 256, 128), encoder_dim=320, encoder_heads=8,
-             predictor_dim=384, predictor_heads=6, latent_tokens=4),
-        paper_params_m=32,
-        description="Table III Hierarchical K = 4 (2 levels)",
-    ),
-    Preset(
-        "hier_k8",
-        "paper",
-        dict(_VIT, levels=2, stride=8, latent_dims=(512, 256, 128), encoder_dim=320, encoder_heads=8,
-             predictor_dim=384, predictor_heads=6, latent_tokens=4),
-        paper_params_m=36,
-        description="Table III Hierarchical K = 8 (2 levels)",
-    ),
+    _cpu("nano", (32, 16, 16), (8, 16, 16), (32, 1, 2), 1, "smallest CPU preset (about 0.1 M): tests and quick sweeps"),
+    _cpu("micro", (64, 32, 32), (16, 32, 32), (64, 2, 4), 1, "CPU default preset (planning benchmark, demo)"),
+    _cpu("mini", (128, 64, 64), (32, 64, 64), (128, 2, 4), 2, "largest CPU preset (about 2 M)"),
+    _paper("tiny", 1, 4, (256, 4), (256, 4), 12, "Table III Tiny (1 level)"),
+    _paper("small", 1, 4, (416, 8), (416, 8), 28, "Table III Small (1 level)"),
+    _paper("base", 1, 4, (640, 8), (576, 8), 60, "Table III Base (1 level)"),
+    _paper("hier_k4", 2, 4, (320, 8), (384, 6), 32, "Table III Hierarchical K = 4 (2 levels)"),
+    _paper("hier_k8", 2, 8, (320, 8), (384, 6), 36, "Table III Hierarchical K = 8 (2 levels)"),
 ]
 
 PRESETS: dict[str, Preset] = {p.name: p for p in _TABLE}
