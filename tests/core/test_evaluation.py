@@ -393,13 +393,13 @@ def test_real_models_that_cannot_plan_here_fail_naming_the_field():
     from hjepa_core.configs.model import AblationConfig, ModelConfig
     from hjepa_core.models import HJEPA
 
-    flat_only = HJEPA(ModelConfig(preset="nano", image_size=32), AblationConfig(no_level2=True))
+    flat_only = HJEPA(ModelConfig(preset="nano", obs_mode="pixels", image_size=32), AblationConfig(no_level2=True))
     with pytest.raises(ValueError, match="planner.kind='hierarchical'"):
         evaluate_model(EvalSpec(env=PIXELS, planner=PlannerConfig(kind="hierarchical")), flat_only)
-    other_actions = HJEPA(ModelConfig(preset="nano", image_size=32, action_dim=6))
+    other_actions = HJEPA(ModelConfig(preset="nano", obs_mode="pixels", image_size=32, action_dim=6))
     with pytest.raises(ValueError, match="action_dim"):
         evaluate_model(EvalSpec(env=PIXELS, planner=PlannerConfig(kind="flat")), other_actions)
-    wrong_size = HJEPA(ModelConfig(preset="nano", image_size=64))
+    wrong_size = HJEPA(ModelConfig(preset="nano", obs_mode="pixels", image_size=64))
     with pytest.raises(ValueError, match="image_size"):
         evaluate_model(EvalSpec(env=PIXELS, planner=PlannerConfig(kind="flat")), wrong_size)
 
