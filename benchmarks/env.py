@@ -85,7 +85,7 @@ def collection_figures(n_trajectories: int, image_size: int, seed: int) -> dict[
     from hjepa_core.configs.data import CollectSpec
 
     spec = CollectSpec(
-        env=EnvConfig(task="push", image_size=image_size),
+        env=EnvConfig(task="push", obs_mode="pixels", image_size=image_size),
         trajectories=n_trajectories,
         shard_size=n_trajectories,
         data_seed=seed,
@@ -103,8 +103,8 @@ def collection_figures(n_trajectories: int, image_size: int, seed: int) -> dict[
 def run(args: argparse.Namespace) -> dict:
     rng = np.random.default_rng(args.seed)
     actions = rng.uniform(-1.0, 1.0, size=(args.chunks, args.chunk_steps, 4)).astype(np.float32)
-    reach = make_env(EnvConfig(task="reach", image_size=args.image_size))
-    push = make_env(EnvConfig(task="push", image_size=args.image_size))
+    reach = make_env(EnvConfig(task="reach", obs_mode="pixels", image_size=args.image_size))
+    push = make_env(EnvConfig(task="push", obs_mode="pixels", image_size=args.image_size))
     reach.reset(seed=args.seed)
     push.reset(seed=args.seed)
     bare = BareLoop(push)

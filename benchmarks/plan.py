@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    model = HJEPA(ModelConfig(preset=args.preset)).eval()
+    model = HJEPA(ModelConfig(preset=args.preset, obs_mode="pixels")).eval()
     k, size = model.frame_stack, model.image_size
     rng = np.random.default_rng(args.seed)
 

@@ -322,11 +322,11 @@ def test_cli_fits_a_sweep_through_the_api(client, members, db, law_sweep, tmp_pa
 
 
 def test_factor_values_come_from_metrics_first_then_the_spec():
-    spec = {"model": ModelConfig(preset="nano").model_dump(mode="json"),
+    spec = {"model": ModelConfig(preset="nano", obs_mode="pixels").model_dump(mode="json"),
             "ablations": AblationConfig(no_level2=True).model_dump(mode="json"),
             "data": {"fraction": 0.3, "trajectories": 10}, "evaluation": {"episodes": 30}}
     assert fits.factor_value("P", 1, spec, {"params": 1234.0}) == 1234.0  # a stage that stored P wins
-    assert fits.factor_value("P", 1, spec, {}) == parameter_count(ModelConfig(preset="nano"),
+    assert fits.factor_value("P", 1, spec, {}) == parameter_count(ModelConfig(preset="nano", obs_mode="pixels"),
                                                                   AblationConfig(no_level2=True))
     assert fits.factor_value("D", 1, spec, {"trajectories": 2.0}) == 2.0  # the train stage's D wins
     assert fits.factor_value("D", 1, spec, {}) == 3.0  # a row stored before: the first 0.3 x 10 trajectories
