@@ -60,10 +60,24 @@ class EvalConfig(StrictModel):
         1, ge=0, description="torch intra-op threads while evaluating (0: leave torch's setting); planning's small "
         "batched ops run fastest on one, and several threads on a shared CPU can be many times slower",
     )
+    batched: bool = Field(
+        True, description="play all episodes in lockstep, every live episode planned in one batched call (one env "
+        "and one seeded random stream each, so each episode is the one played alone); false: one episode after "
+        "another. The oracle is always played one episode after another",
+    )
     probe: ProbeConfig = Field(default_factory=ProbeConfig)
     media_fps: int = Field(10, ge=1, le=60)
     media_scale: int = Field(2, ge=1, le=8, description="nearest-neighbour upscaling of GIF frames (more where a "
                              "panel would be under 192 pixels high)")
+
+    @model_serializer(mode="wrap")
+    def _dump_without_the_default_batching(self, handler: Any) -> dict[str, Any]:
+        # How episodes are scheduled does not change them: the default dumps as before the field existed, so
+        # stored evaluate jobs keep their keys and content hashes.
+        dump = handler(self)
+        if dump.get("batched") is True:
+            del dump["batched"]
+        return dump
 
     @field_validator("media_episodes")
     @classmethod

@@ -9,13 +9,18 @@ Two kinds of planner, two code paths, chosen by type:
   report marks those runs `reads_state`.
 
 The frame buffer holds the last k observations; at reset it is filled by repeating the first one.
+
+`run_batch` plays several episodes in lockstep, one env each: every step plans all live episodes in one call
+(`act_batch` / `act_on_states`, one seeded random stream per episode) and steps their envs; a finished
+episode drops out of the batch. Its logs are those `run_episode` gives each episode alone (up to the rounding
+of batched matrix products), with the same two code paths.
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -137,6 +142,61 @@ def run_episode(
             log.frames.append(camera_frame(env, obs))
         done = bool(terminated or truncated)
     return log
+
+
+def supports_batch(planner: Any) -> bool:
+    """Whether `run_batch` can play this planner (the oracle, whose candidates run in a simulator copy, cannot)."""
+    return hasattr(planner, "act_batch" if not planner.reads_state else "act_on_states")
+
+
+def run_batch(envs: Sequence[Any], planner: Any, seeds: Sequence[int], record: Sequence[bool], media: Sequence[bool]) -> list[EpisodeLog]:
+    """Episode b on `envs[b]` reset with `seeds[b]` (as `run_episode(envs[b], planner, seeds[b], record[b],
+    media[b])`), all of them played in lockstep; the logs in the order of `seeds`."""
+    observations = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
+    logs = [EpisodeLog(seed=seed, reads_state=bool(planner.reads_state)) for seed in seeds]
+    if planner.reads_state:
+        planner.reset_batch(list(seeds))
+        buffers = None
+        plan = lambda rows: planner.act_on_states([envs[b].sim_state() for b in rows], rows)  # noqa: E731 (baselines)
+    else:
+        goals = [ObservationStack.repeat(env.goal_observation(), planner.frame_stack) for env in envs]
+        planner.reset_batch(goals, list(seeds))
+        buffers = [FrameBuffer(planner.frame_stack) for _ in envs]
+        for buffer, obs in zip(buffers, observations):
+            buffer.reset(obs)
+        plan = lambda rows: planner.act_batch([buffers[b].stack() for b in rows], rows)  # noqa: E731 (observations only)
+    for b, (env, obs) in enumerate(zip(envs, observations)):
+        if record[b]:
+            logs[b].observations.append(obs)
+            logs[b].goal = env.goal_observation()
+        if media[b]:
+            logs[b].frames.append(camera_frame(env, obs))
+            logs[b].goal_frame = env.goal_frame()
+    live = list(range(len(envs)))
+    while live:
+        start = time.perf_counter()
+        actions = np.asarray(plan(live), dtype=np.float32)
+        per_action_ms = 1000.0 * (time.perf_counter() - start) / len(live)  # the batch's planning time, shared
+        subgoals = getattr(planner, "last_subgoals", None)
+        still = []
+        for j, b in enumerate(live):
+            obs, _, terminated, truncated, info = envs[b].step(actions[j])
+            log = logs[b]
+            if buffers is not None:
+                buffers[b].push(obs)
+            log.plan_ms.append(per_action_ms)
+            log.actions.append(actions[j])
+            log.distances.append(float(info["distance"]))
+            log.successes.append(bool(info["success"]))
+            if record[b]:
+                log.observations.append(obs)
+                log.subgoals.append(None if subgoals is None else subgoals[j].detach().cpu().numpy().reshape(-1))
+            if media[b]:
+                log.frames.append(camera_frame(envs[b], obs))
+            if not (terminated or truncated):
+                still.append(b)
+        live = still
+    return logs
 
 
 def camera_frame(env: Any, obs: Observation) -> np.ndarray:

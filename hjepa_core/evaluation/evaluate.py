@@ -23,7 +23,7 @@ from hjepa_core.configs.evaluation import EvalSpec
 from hjepa_core.devices import resolve_device as checkpoint_device  # where a loaded checkpoint runs
 from hjepa_core.envs import make_env
 from hjepa_core.envs.tabletop import ACTION_DIM, STATE_DIM
-from hjepa_core.evaluation.episode import EpisodeLog, FrameBuffer, ObservationPlanner, run_episode
+from hjepa_core.evaluation.episode import EpisodeLog, FrameBuffer, ObservationPlanner, run_batch, run_episode, supports_batch
 from hjepa_core.evaluation.media import nearest_frames, write_rollout_gif
 from hjepa_core.evaluation.metrics import (
     episode_success,
@@ -171,22 +171,32 @@ def _evaluate_model(spec: EvalSpec, model: Any | None, logger: MetricLogger | No
 
 
 def run_episodes(spec: EvalSpec, planner: Any, logger: MetricLogger, record: Any) -> list[EpisodeLog]:
-    """Episode i on seed spec.episode_seed(i); `record(i)` says whether to keep its observations."""
-    env = make_env(spec.env)
-    logs = []
-    try:
-        for i in range(spec.evaluation.episodes):
-            log = run_episode(env, planner, spec.episode_seed(i), record=record(i),
-                              media=i < spec.evaluation.media_episodes)
-            logs.append(log)
-            final, ever = episode_success(log, spec.evaluation.success_threshold_m)
-            logger.log_metrics(
-                {"episode_success": float(final), "episode_ever_success": float(ever),
-                 "episode_final_distance": log.distances[-1]},
-                step=i,
-            )
-    finally:
-        env.close()
+    """Episode i on seed spec.episode_seed(i); `record(i)` says whether to keep its observations. All in
+    lockstep (`evaluation.batched`, `run_batch`) or one after another: the same episodes either way."""
+    cfg = spec.evaluation
+    episodes = range(cfg.episodes)
+    seeds = [spec.episode_seed(i) for i in episodes]
+    if cfg.batched and supports_batch(planner):
+        envs = []
+        try:
+            envs.extend(make_env(spec.env) for _ in episodes)
+            logs = run_batch(envs, planner, seeds, [record(i) for i in episodes], [i < cfg.media_episodes for i in episodes])
+        finally:
+            for env in envs:
+                env.close()
+    else:
+        env = make_env(spec.env)
+        try:
+            logs = [run_episode(env, planner, seeds[i], record=record(i), media=i < cfg.media_episodes) for i in episodes]
+        finally:
+            env.close()
+    for i, log in enumerate(logs):
+        final, ever = episode_success(log, cfg.success_threshold_m)
+        logger.log_metrics(
+            {"episode_success": float(final), "episode_ever_success": float(ever),
+             "episode_final_distance": log.distances[-1]},
+            step=i,
+        )
     return logs
 
 

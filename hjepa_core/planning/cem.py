@@ -30,6 +30,8 @@ ACTION_LOW, ACTION_HIGH = -1.0, 1.0  # the env's normalised action box
 
 ScoreFn = Callable[[torch.Tensor], torch.Tensor]
 """Maps candidate sequences [N, H, A] to scores [N]; higher is better (J of Eq. 14 or a negated cost)."""
+BatchScoreFn = Callable[[torch.Tensor], torch.Tensor]
+"""The same for several episodes at once: candidates [R, N, H, A] -> scores [R, N]."""
 
 
 def bound_actions(actions: torch.Tensor, norm_bound: float | None) -> torch.Tensor:
@@ -110,3 +112,88 @@ class CEM:
         self.mean = shift(mean) if cfg.warm_start else self._zeros()
         self.last_score = best_score
         return best
+
+
+def batch_refit(candidates: torch.Tensor, scores: torch.Tensor, elites: int, std_floor: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """`refit` for each episode of a batch: candidates [R, N, H, A], scores [R, N] -> mean, std [R, H, A]."""
+    top = scores.topk(elites, dim=-1).indices  # sorted like `refit`'s, so the elite sums add in the same order
+    elite = candidates.gather(1, top[:, :, None, None].expand(-1, -1, *candidates.shape[2:]))
+    return elite.mean(1), elite.std(1, unbiased=False).clamp_min(std_floor)
+
+
+class BatchCEM:
+    """`CEM` for several episodes at once: one sampling state and one seeded generator per episode, and every
+    episode's candidates scored in one call.
+
+    Row b draws its noise from its own generator, exactly the draws `CEM` makes for that episode alone, so an
+    episode's plans do not depend on which others share its batch. `reset(seeds)` starts a batch of episodes;
+    `plan(score, rows)` plans the rows still running (finished episodes drop out), `score` mapping candidates
+    [R, N, H, A] to scores [R, N].
+    """
+
+    def __init__(self, cfg: CEMConfig, action_dim: int, device: torch.device | str = "cpu") -> None:
+        self.cfg = cfg
+        self.action_dim = action_dim
+        self.device = torch.device(device)
+        self.reset([0])
+
+    def _zeros(self, rows: int) -> torch.Tensor:
+        return torch.zeros(rows, self.cfg.horizon, self.action_dim, device=self.device)
+
+    def reset(self, seeds: list[int]) -> None:
+        self.generators = [torch.Generator(device=self.device).manual_seed(seed) for seed in seeds]
+        self.mean = self._zeros(len(seeds))
+        self.final_mean = self._zeros(len(seeds))
+        self.final_elites: torch.Tensor | None = None  # [B, E, H, A] once a plan kept elites
+        self.last_score = torch.full((len(seeds),), float("-inf"), device=self.device)
+
+    def sample(self, rows: list[int], mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+        shape = (self.cfg.samples, *mean.shape[1:])
+        noise = torch.stack([
+            colored_noise(shape, self.cfg.noise_beta, self.generators[r], self.device, mean.dtype) for r in rows
+        ])
+        return bound_actions(mean[:, None] + std[:, None] * noise, self.cfg.action_norm_bound)
+
+    @torch.inference_mode()
+    def plan(self, score: BatchScoreFn, rows: list[int], start: torch.Tensor | None = None,
+             carried: torch.Tensor | None = None) -> torch.Tensor:
+        """The best sequence of each row [R, H, A], as `CEM.plan` finds it for that episode alone; `start`
+        [R, H, A] and `carried` [R, E, H, A] as there."""
+        cfg, index = self.cfg, torch.tensor(rows, device=self.device)
+        mean = start if start is not None else self.mean[index] if cfg.warm_start else self._zeros(len(rows))
+        std = torch.full_like(mean, cfg.std_init)
+        best, best_score = mean.clone(), torch.full((len(rows),), float("-inf"), device=self.device)
+        kept = carried[:, : cfg.keep_elites] if carried is not None and cfg.keep_elites else None
+        picked = torch.arange(len(rows), device=self.device)
+        for _ in range(cfg.iterations):
+            candidates = self.sample(rows, mean, std)
+            if kept is not None:
+                candidates[:, -kept.shape[1]:] = kept
+            scores = score(candidates)
+            if scores.shape != (len(rows), cfg.samples):
+                raise ValueError(f"the score function must return [{len(rows)}, {cfg.samples}] scores, got {tuple(scores.shape)}")
+            top, i = scores.max(-1)
+            better = top > best_score
+            best = torch.where(better[:, None, None], candidates[picked, i], best)
+            best_score = torch.where(better, top, best_score)
+            if cfg.keep_elites:
+                kept = candidates.gather(1, scores.topk(cfg.keep_elites, dim=-1).indices[:, :, None, None]
+                                         .expand(-1, -1, *candidates.shape[2:]))
+            mean, std = batch_refit(candidates, scores, cfg.elites, cfg.std_floor)
+        self.final_mean[index] = mean
+        if kept is not None:
+            if self.final_elites is None:
+                self.final_elites = kept.new_zeros(len(self.generators), *kept.shape[1:])
+            self.final_elites[index] = kept
+        self.mean[index] = shift_rows(mean) if cfg.warm_start else self._zeros(len(rows))
+        self.last_score[index] = best_score
+        return best
+
+    def elites_of(self, rows: list[int]) -> torch.Tensor | None:
+        """The rows' kept elites of their last plan (what `CEM.final_elites` is for one episode), or None."""
+        return None if self.final_elites is None else self.final_elites[torch.tensor(rows, device=self.device)]
+
+
+def shift_rows(mean: torch.Tensor) -> torch.Tensor:
+    """`shift` of each row [R, H, A]."""
+    return torch.cat([mean[:, 1:], torch.zeros_like(mean[:, :1])], dim=1)

@@ -26,3 +26,13 @@ class FlatPlanner(LatentPlanner):
     def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor, RolloutScore]:
         goal = self.goal_z1
         return self.token, lambda latents, actions: self.objective(latents, goal, actions)
+
+    @torch.inference_mode()
+    def reset_batch(self, goals, seeds: list[int]) -> None:
+        super().reset_batch(goals, seeds)
+        levels = self.model.levels
+        self.tokens = self.goals_z1 if levels == 1 else self.per_goal(lambda g: self.model.lift(g, 2, target=True))
+
+    def batch_scorer(self, z1: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor, RolloutScore]:
+        goal = self.per_candidate(self.goals_z1[rows])
+        return self.tokens[rows], lambda latents, actions: self.objective(latents, goal, actions)

@@ -57,16 +57,28 @@ class HierarchicalPlanner(LatentPlanner):
         if self.level2 is not None:
             self.level2.reset(seed)
 
-    def subgoals(self, z1: torch.Tensor) -> list[torch.Tensor]:
-        """Algorithm 1 line 4 at every upper level: [s_2, ..., s_L], each [1, D_l]. Level 2's is planned
-        (`planner.level2: plan`, `hjepa_core.planning.level2`) or predicted by Eq. 7; higher levels' by Eq. 7."""
+    @torch.inference_mode()
+    def reset_batch(self, goals, seeds: list[int]) -> None:
+        super().reset_batch(goals, seeds)
+        self.goals_up = [self.per_goal(lambda g: self.model.lift(g, level, target=True)) for level in self.upper_levels]
+        if self.level2 is not None:
+            self.level2.reset_batch(seeds)
+
+    def subgoals(self, z1: torch.Tensor, rows: list[int] | None = None) -> list[torch.Tensor]:
+        """Algorithm 1 line 4 at every upper level: [s_2, ..., s_L], each [1, D_l] (or [R, D_l] for the batch's
+        live `rows`). Level 2's is planned (`planner.level2: plan`, `hjepa_core.planning.level2`) or predicted
+        by Eq. 7; higher levels' by Eq. 7."""
         model = self.model
+        goal_up = self.goal_up if rows is None else [goal[rows] for goal in self.goals_up]
         subgoals = [
             model.propose_subgoal(model.lift(z1, level), goal, level=level)
-            for level, goal in zip(self.upper_levels[1:], self.goal_up[1:])
+            for level, goal in zip(self.upper_levels[1:], goal_up[1:])
         ]
         z2 = model.lift(z1, 2)
-        first = self.level2.plan(z2, self.goal_up[0]) if self.level2 else model.propose_subgoal(z2, self.goal_up[0], 2)
+        if self.level2 is None:
+            first = model.propose_subgoal(z2, goal_up[0], 2)
+        else:
+            first = self.level2.plan(z2, goal_up[0]) if rows is None else self.level2.plan_batch(z2, goal_up[0], rows)
         return [first, *subgoals]
 
     def lifted_rollout(self, latents: torch.Tensor) -> torch.Tensor:
@@ -80,11 +92,19 @@ class HierarchicalPlanner(LatentPlanner):
     def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor, RolloutScore]:
         subgoals = self.subgoals(z1)
         self.last_subgoal = subgoals[0]
-        target = torch.cat(subgoals, -1)
-        weight, goal, cfg = self.cfg.objective.final_goal_weight, self.goal_z1, self.cfg.objective
+        return subgoals[0], self.subgoal_score(torch.cat(subgoals, -1), self.goal_z1)
+
+    def batch_scorer(self, z1: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor, RolloutScore]:
+        subgoals = self.subgoals(z1, rows)
+        self.last_subgoals = subgoals[0]
+        return subgoals[0], self.subgoal_score(self.per_candidate(torch.cat(subgoals, -1)), self.per_candidate(self.goals_z1[rows]))
+
+    def subgoal_score(self, target: torch.Tensor, goal: torch.Tensor) -> RolloutScore:
+        """Step 8's score of rollouts toward the sub-goals `target` and the final `goal` ([1, D] or one row per candidate)."""
+        weight, cfg = self.cfg.objective.final_goal_weight, self.cfg.objective
 
         def score(latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
             j = self.objective(self.lifted_rollout(latents), target, actions)
             return j - weight * discounted_distance(latents, goal, cfg) if weight else j
 
-        return subgoals[0], score
+        return score

@@ -26,9 +26,9 @@ import torch
 
 from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.devices import resolve_device
-from hjepa_core.planning.cem import CEM
+from hjepa_core.planning.cem import CEM, BatchCEM
 from hjepa_core.planning.objective import planning_objective, proposal_deviation
-from hjepa_core.planning.observations import ObservationStack
+from hjepa_core.planning.observations import ObservationStack, stack_batch
 
 RolloutScore = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """(predicted z1 [N, H, D1], actions [N, H, A]) -> J [N] (Eq. 14, higher is better)."""
@@ -60,6 +60,9 @@ class LatentPlanner:
         if model_device(model) != self.device:
             raise ValueError(f"planner.device={cfg.device!r} resolves to {self.device}, the model is on {model_device(model)}")
         self.cem = CEM(cfg.cem, model.action_dim, self.device)
+        self.batch_cem = BatchCEM(cfg.cem, model.action_dim, self.device)  # `reset_batch` / `act_batch`
+        self.goals_z1: torch.Tensor | None = None  # the batch's goal embeddings [B, D1]
+        self.last_subgoals: torch.Tensor | None = None  # the level-2 sub-goals of the last batched step [R, D2]
         self.goal_z1: torch.Tensor | None = None
         self.last_subgoal: torch.Tensor | None = None  # the level-2 sub-goal of the last step, if any
 
@@ -104,14 +107,63 @@ class LatentPlanner:
         def score(actions: torch.Tensor) -> torch.Tensor:
             n = actions.shape[0]
             token_n = token.expand(n, -1) if token is not None else None
-            latents = self.model.rollout(z1.expand(n, -1), actions, token_n)
-            j = score_fn(latents, actions)
-            if weight:
-                states = torch.cat([z1.expand(n, -1)[:, None], latents[:, :-1]], dim=1)  # z_t … z_{t+H-1}
-                j = j - weight * proposal_deviation(actions, self.model.propose_action(states, token_n[:, None]))
-            return j
+            return self.rollout_score(z1.expand(n, -1), token_n, actions, score_fn, weight)
 
         return z1, token, score
+
+    def rollout_score(self, z1: torch.Tensor, token: torch.Tensor | None, actions: torch.Tensor,
+                      score_fn: RolloutScore, weight: float) -> torch.Tensor:
+        """J [N] of candidates [N, H, A] rolled out from z1 [N, D1] with tokens [N, Dc] | None, less the
+        proposal term when `weight`."""
+        latents = self.model.rollout(z1, actions, token)
+        j = score_fn(latents, actions)
+        if weight:
+            states = torch.cat([z1[:, None], latents[:, :-1]], dim=1)  # z_t … z_{t+H-1}
+            j = j - weight * proposal_deviation(actions, self.model.propose_action(states, token[:, None]))
+        return j
+
+    # Several episodes at once (`hjepa_core.evaluation.episode.run_batch`): row b of the batch is episode b,
+    # planned as `reset` / `act` plan it alone, with its own seeded CEM stream (`BatchCEM`).
+
+    @torch.inference_mode()
+    def reset_batch(self, goals: list[ObservationStack], seeds: list[int]) -> None:
+        """New episodes, one per goal: embed each goal (one at a time, as `reset` does), reseed each row's CEM."""
+        self.goals_z1 = torch.cat([self.model.encode_goal(goal.batch(self.device)) for goal in goals])  # [B, D1]
+        self.last_subgoals = None
+        self.batch_cem.reset(seeds)
+
+    @torch.inference_mode()
+    def act_batch(self, histories: list[ObservationStack], rows: list[int]) -> np.ndarray:
+        """The first action [R, A] for each live episode `rows` (indices into the batch) from its history."""
+        if self.goals_z1 is None:
+            raise RuntimeError("call reset_batch(goals, seeds) before planning")
+        z1 = self.model.encode(stack_batch(histories, self.device))  # [R, D1]
+        token, score_fn = self.batch_scorer(z1, rows)
+        weight = self.cfg.objective.proposal_weight if self.uses_proposal and token is not None else 0.0
+        start = None
+        if self.uses_proposal and token is not None and self.cfg.cem.proposal_start:
+            start = self.model.proposal_rollout(z1, token, self.cfg.cem.horizon)
+
+        def score(actions: torch.Tensor) -> torch.Tensor:  # [R, N, H, A] -> [R, N], as one batch of R*N rows
+            r, n = actions.shape[:2]
+            token_n = token.repeat_interleave(n, 0) if token is not None else None
+            flat = actions.reshape(r * n, *actions.shape[2:])
+            return self.rollout_score(z1.repeat_interleave(n, 0), token_n, flat, score_fn, weight).view(r, n)
+
+        return self.batch_cem.plan(score, rows, start)[:, 0].cpu().numpy().astype(np.float32)
+
+    def per_goal(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
+        """`fn` of each episode's goal embedding [1, D1] on its own, as `reset` computes it, stacked [B, ...]
+        (once per episode; a batched matmul may round differently)."""
+        return torch.cat([fn(goal[None]) for goal in self.goals_z1])
+
+    def per_candidate(self, rows_tensor: torch.Tensor) -> torch.Tensor:
+        """A per-episode tensor [R, ...] repeated for each of its CEM candidates [R*N, ...]."""
+        return rows_tensor.repeat_interleave(self.cfg.cem.samples, 0)
+
+    def batch_scorer(self, z1: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor | None, RolloutScore]:
+        """`scorer` for the live rows: (tokens [R, Dc] | None, the score of rollouts [R*N, H, D1], row-major)."""
+        raise NotImplementedError
 
     def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor | None, RolloutScore]:
         """Return (conditioning token for level 1 [1, D] | None, the score of a rollout)."""

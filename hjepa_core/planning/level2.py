@@ -26,7 +26,7 @@ from __future__ import annotations
 import torch
 
 from hjepa_core.configs.planner import Level2PlanConfig, ObjectiveConfig
-from hjepa_core.planning.cem import CEM
+from hjepa_core.planning.cem import CEM, BatchCEM
 from hjepa_core.planning.objective import discounted_distance, latent_distance
 
 
@@ -45,6 +45,8 @@ class Level2Planner:
         self.stride = model.strides[0]
         self.cem = CEM(cfg.cem, model.action_dim, device)
         self.start: torch.Tensor | None = None
+        self.batch_cem = BatchCEM(cfg.cem, model.action_dim, device)  # `reset_batch` / `plan_batch`
+        self.planned_batch = False  # whether the batch has planned once (then each row starts from its last mean)
 
     def reset(self, seed: int) -> None:
         self.cem.reset(seed)
@@ -52,11 +54,11 @@ class Level2Planner:
 
     def chunk_energy(self, z2: torch.Tensor, goal2: torch.Tensor, chunks: torch.Tensor) -> torch.Tensor:
         """-J² of macro-action sequences given as chunks of primitive actions [N, H, K, A], from z2 [1, D2]
-        toward goal2 [1, D2] -> [N] (lower is better). The energy-landscape probe scores with it too."""
+        toward goal2 [1, D2] (or one per candidate, [N, D2]) -> [N] (lower is better). The energy-landscape probe scores with it too."""
         macro = self.model.encode_macro_actions(chunks)
         rollout = self.model.macro_rollout(z2.expand(chunks.shape[0], -1), macro)
         final = latent_distance(rollout[:, -1], goal2, self.objective.distance)
-        path = discounted_distance(rollout, goal2[0], self.objective) if self.cfg.path_weight else 0.0
+        path = discounted_distance(rollout, goal2, self.objective) if self.cfg.path_weight else 0.0
         return self.cfg.final_weight * final + self.cfg.path_weight * path
 
     def held(self, actions: torch.Tensor) -> torch.Tensor:
@@ -71,4 +73,24 @@ class Level2Planner:
         self.start = self.cem.final_mean
         steps = min(self.cfg.subgoal_step, self.cfg.cem.horizon)
         macro = self.model.encode_macro_actions(self.held(best[None, :steps]))
+        return self.model.macro_rollout(z2, macro)[:, -1]
+
+    def reset_batch(self, seeds: list[int]) -> None:
+        self.batch_cem.reset(seeds)
+        self.planned_batch = False
+
+    @torch.inference_mode()
+    def plan_batch(self, z2: torch.Tensor, goal2: torch.Tensor, rows: list[int]) -> torch.Tensor:
+        """`plan` for the batch's live `rows`: z2, goal2 [R, D2] -> sub-goals [R, D2], each as `plan` finds it alone."""
+
+        def score(actions: torch.Tensor) -> torch.Tensor:  # [R, N, H, A] -> [R, N]
+            r, n = actions.shape[:2]
+            flat = self.held(actions.reshape(r * n, *actions.shape[2:]))
+            return -self.chunk_energy(z2.repeat_interleave(n, 0), goal2.repeat_interleave(n, 0), flat).view(r, n)
+
+        start = self.batch_cem.final_mean[rows] if self.planned_batch else None
+        best = self.batch_cem.plan(score, rows, start, carried=self.batch_cem.elites_of(rows))
+        self.planned_batch = True
+        steps = min(self.cfg.subgoal_step, self.cfg.cem.horizon)
+        macro = self.model.encode_macro_actions(self.held(best[:, :steps]))
         return self.model.macro_rollout(z2, macro)[:, -1]

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from hjepa_core.configs.planner import MPCConfig, PlannerConfig
-from hjepa_core.planning.cem import CEM
+from hjepa_core.planning.cem import CEM, BatchCEM
 from hjepa_core.envs.tabletop import ACTION_DIM
 from hjepa_core.planning.costs import push_cost, reach_cost, wall_cost
 
@@ -103,9 +103,13 @@ class ManualMPC:
         self.model = TabletopModel(dynamics, cfg.mpc, self.device)
         self.push_height = float(dynamics["table_height_m"]) + float(dynamics["block_half_size_m"])
         self.cem = CEM(cfg.mpc.cem, action_dim=ACTION_DIM, device=self.device)
+        self.batch_cem = BatchCEM(cfg.mpc.cem, action_dim=ACTION_DIM, device=self.device)  # several episodes
 
     def reset(self, seed: int) -> None:
         self.cem.reset(seed)
+
+    def reset_batch(self, seeds: list[int]) -> None:
+        self.batch_cem.reset(seeds)
 
     def cost(self, sim_state: Mapping[str, np.ndarray]):
         """fn(actions [N, H, A]) -> cost [N] under the analytical model from this state."""
@@ -127,3 +131,13 @@ class ManualMPC:
     def act_on_state(self, sim_state: Mapping[str, np.ndarray]) -> np.ndarray:
         cost = self.cost(sim_state)
         return self.cem.plan(lambda actions: -cost(actions))[0].cpu().numpy().astype(np.float32)
+
+    def act_on_states(self, sim_states: list[Mapping[str, np.ndarray]], rows: list[int]) -> np.ndarray:
+        """`act_on_state` for the batch's live `rows` [R, A]: one CEM step for all, each row's candidates costed
+        from its own state (the costs take one target, so row by row)."""
+        costs = [self.cost(state) for state in sim_states]
+
+        def score(actions: torch.Tensor) -> torch.Tensor:  # [R, N, H, A] -> [R, N]
+            return -torch.stack([cost(row) for cost, row in zip(costs, actions)])
+
+        return self.batch_cem.plan(score, rows)[:, 0].cpu().numpy().astype(np.float32)

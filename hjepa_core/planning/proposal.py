@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from hjepa_core.planning.flat import FlatPlanner
-from hjepa_core.planning.observations import ObservationStack
+from hjepa_core.planning.observations import ObservationStack, stack_batch
 
 
 class ProposalPlanner(FlatPlanner):
@@ -33,3 +33,8 @@ class ProposalPlanner(FlatPlanner):
     def act(self, history: ObservationStack) -> np.ndarray:
         z1, token, _ = self.prepare(history)
         return self.model.propose_action(z1, token)[0].cpu().numpy().astype(np.float32)
+
+    @torch.inference_mode()
+    def act_batch(self, histories: list[ObservationStack], rows: list[int]) -> np.ndarray:
+        z1 = self.model.encode(stack_batch(histories, self.device))
+        return self.model.propose_action(z1, self.tokens[rows]).cpu().numpy().astype(np.float32)

@@ -21,3 +21,10 @@ class RandomPlanner:
 
     def act(self, history: ObservationStack) -> np.ndarray:
         return self.rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
+
+    def reset_batch(self, goals: list[ObservationStack], seeds: list[int]) -> None:
+        """Several episodes at once, each with its own stream, seeded as `reset` seeds it."""
+        self.rngs = [np.random.default_rng(seed) for seed in seeds]
+
+    def act_batch(self, histories: list[ObservationStack], rows: list[int]) -> np.ndarray:
+        return np.stack([self.rngs[r].uniform(-1.0, 1.0, self.action_dim).astype(np.float32) for r in rows])
