@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import torch
 
-from hjepa_core.planning.latent import LatentPlanner, RolloutScore
+from hjepa_core.planning.latent import LatentPlanner, RolloutScore, per_row
 from hjepa_core.planning.level2 import Level2Planner
 from hjepa_core.planning.objective import discounted_distance
 
@@ -69,17 +69,26 @@ class HierarchicalPlanner(LatentPlanner):
         live `rows`). Level 2's is planned (`planner.level2: plan`, `hjepa_core.planning.level2`) or predicted
         by Eq. 7; higher levels' by Eq. 7."""
         model = self.model
-        goal_up = self.goal_up if rows is None else [goal[rows] for goal in self.goals_up]
+        if rows is not None:  # the batch's live rows, each computed on its own (`per_row`)
+            goal_up = [goal[rows] for goal in self.goals_up]
+            subgoals = [per_row(lambda z, g: self.upper_subgoal(z, g, level), z1, goal)
+                        for level, goal in zip(self.upper_levels[1:], goal_up[1:])]
+            if self.level2 is None:
+                first = per_row(lambda z, g: self.upper_subgoal(z, g, 2), z1, goal_up[0])
+            else:
+                first = self.level2.plan_batch(per_row(lambda z: model.lift(z, 2), z1), goal_up[0], rows)
+            return [first, *subgoals]
         subgoals = [
             model.propose_subgoal(model.lift(z1, level), goal, level=level)
-            for level, goal in zip(self.upper_levels[1:], goal_up[1:])
+            for level, goal in zip(self.upper_levels[1:], self.goal_up[1:])
         ]
         z2 = model.lift(z1, 2)
-        if self.level2 is None:
-            first = model.propose_subgoal(z2, goal_up[0], 2)
-        else:
-            first = self.level2.plan(z2, goal_up[0]) if rows is None else self.level2.plan_batch(z2, goal_up[0], rows)
+        first = self.level2.plan(z2, self.goal_up[0]) if self.level2 else model.propose_subgoal(z2, self.goal_up[0], 2)
         return [first, *subgoals]
+
+    def upper_subgoal(self, z1: torch.Tensor, goal: torch.Tensor, level: int) -> torch.Tensor:
+        """Eq. 7 at `level` from z1 [1, D1] toward the lifted goal [1, D_level]."""
+        return self.model.propose_subgoal(self.model.lift(z1, level), goal, level=level)
 
     def lifted_rollout(self, latents: torch.Tensor) -> torch.Tensor:
         """The rollout [N, H, D1] seen from the upper levels: [N, 1, D2 (+D3)] at the due steps, or [N, H, ...]."""

@@ -28,7 +28,7 @@ from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.devices import resolve_device
 from hjepa_core.planning.cem import CEM, BatchCEM
 from hjepa_core.planning.objective import planning_objective, proposal_deviation
-from hjepa_core.planning.observations import ObservationStack, stack_batch
+from hjepa_core.planning.observations import ObservationStack
 
 RolloutScore = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """(predicted z1 [N, H, D1], actions [N, H, A]) -> J [N] (Eq. 14, higher is better)."""
@@ -45,6 +45,15 @@ def planner_device(requested: str, model: Any | None) -> torch.device:
     if requested == "auto":
         return model_device(model) if model is not None else torch.device("cpu")
     return resolve_device(requested, "planner.device")
+
+
+def per_row(fn: Callable[..., torch.Tensor], *tensors: torch.Tensor) -> torch.Tensor:
+    """`fn` of each row of `tensors` [R, ...] on its own, as one episode alone computes it, stacked [R, ...].
+
+    The batched path runs its per-episode work (encoding, lifts, sub-goals: one row each) this way and only the
+    CEM candidates' rollouts (R x samples rows) as one batch: a matrix product of one row can round differently
+    from the same row in a batch of several, and planning rounds the same as an episode played alone."""
+    return torch.cat([fn(*(t[i : i + 1] for t in tensors)) for i in range(len(tensors[0]))])
 
 
 class LatentPlanner:
@@ -137,12 +146,12 @@ class LatentPlanner:
         """The first action [R, A] for each live episode `rows` (indices into the batch) from its history."""
         if self.goals_z1 is None:
             raise RuntimeError("call reset_batch(goals, seeds) before planning")
-        z1 = self.model.encode(stack_batch(histories, self.device))  # [R, D1]
+        z1 = torch.cat([self.model.encode(history.batch(self.device)) for history in histories])  # [R, D1], per row
         token, score_fn = self.batch_scorer(z1, rows)
         weight = self.cfg.objective.proposal_weight if self.uses_proposal and token is not None else 0.0
         start = None
         if self.uses_proposal and token is not None and self.cfg.cem.proposal_start:
-            start = self.model.proposal_rollout(z1, token, self.cfg.cem.horizon)
+            start = per_row(lambda z, c: self.model.proposal_rollout(z, c, self.cfg.cem.horizon), z1, token)
 
         def score(actions: torch.Tensor) -> torch.Tensor:  # [R, N, H, A] -> [R, N], as one batch of R*N rows
             r, n = actions.shape[:2]
@@ -153,9 +162,8 @@ class LatentPlanner:
         return self.batch_cem.plan(score, rows, start)[:, 0].cpu().numpy().astype(np.float32)
 
     def per_goal(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
-        """`fn` of each episode's goal embedding [1, D1] on its own, as `reset` computes it, stacked [B, ...]
-        (once per episode; a batched matmul may round differently)."""
-        return torch.cat([fn(goal[None]) for goal in self.goals_z1])
+        """`fn` of each episode's goal embedding on its own (`per_row`), as `reset` computes it: [B, ...]."""
+        return per_row(fn, self.goals_z1)
 
     def per_candidate(self, rows_tensor: torch.Tensor) -> torch.Tensor:
         """A per-episode tensor [R, ...] repeated for each of its CEM candidates [R*N, ...]."""

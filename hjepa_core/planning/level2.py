@@ -27,6 +27,7 @@ import torch
 
 from hjepa_core.configs.planner import Level2PlanConfig, ObjectiveConfig
 from hjepa_core.planning.cem import CEM, BatchCEM
+from hjepa_core.planning.latent import per_row
 from hjepa_core.planning.objective import discounted_distance, latent_distance
 
 
@@ -92,5 +93,5 @@ class Level2Planner:
         best = self.batch_cem.plan(score, rows, start, carried=self.batch_cem.elites_of(rows))
         self.planned_batch = True
         steps = min(self.cfg.subgoal_step, self.cfg.cem.horizon)
-        macro = self.model.encode_macro_actions(self.held(best[:, :steps]))
-        return self.model.macro_rollout(z2, macro)[:, -1]
+        return per_row(lambda z, b: self.model.macro_rollout(z, self.model.encode_macro_actions(self.held(b)))[:, -1],
+                       z2, best[:, :steps])

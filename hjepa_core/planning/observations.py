@@ -47,7 +47,3 @@ class ObservationStack:
         """The model's input: each array as a [1, k, ...] tensor (pixels stay uint8)."""
         return {k: torch.from_numpy(np.array(v)).unsqueeze(0).to(device) for k, v in self.arrays.items()}
 
-
-def stack_batch(stacks: list[ObservationStack], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Several episodes' stacks as one model input: each array as a [R, k, ...] tensor, in the order given."""
-    return {k: torch.from_numpy(np.stack([s.arrays[k] for s in stacks])).to(device) for k in stacks[0].arrays}

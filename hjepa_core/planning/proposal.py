@@ -13,7 +13,8 @@ import numpy as np
 import torch
 
 from hjepa_core.planning.flat import FlatPlanner
-from hjepa_core.planning.observations import ObservationStack, stack_batch
+from hjepa_core.planning.latent import per_row
+from hjepa_core.planning.observations import ObservationStack
 
 
 class ProposalPlanner(FlatPlanner):
@@ -36,5 +37,5 @@ class ProposalPlanner(FlatPlanner):
 
     @torch.inference_mode()
     def act_batch(self, histories: list[ObservationStack], rows: list[int]) -> np.ndarray:
-        z1 = self.model.encode(stack_batch(histories, self.device))
-        return self.model.propose_action(z1, self.tokens[rows]).cpu().numpy().astype(np.float32)
+        z1 = torch.cat([self.model.encode(history.batch(self.device)) for history in histories])
+        return per_row(self.model.propose_action, z1, self.tokens[rows]).cpu().numpy().astype(np.float32)
