@@ -69,7 +69,7 @@ from hjepa_core.envs import make_env
 from hjepa_core.envs.tabletop import PROPRIO_LAYOUT
 from hjepa_core.evaluation.episode import FrameBuffer
 from hjepa_core.planning import make_planner
-from hjepa_core.planning.latent import model_device
+from hjepa_core.planning.latent import model_device, per_row
 from hjepa_core.planning.level2 import Level2Planner
 from hjepa_core.planning.objective import latent_distance
 from hjepa_core.planning.observations import ObservationStack
@@ -165,7 +165,10 @@ def encode_stacks(model: Any, stacks: list[ObservationStack], level: int = 1) ->
 
 @torch.inference_mode()
 def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict[str, float]:
-    """The probe's figures (module docstring) for a learned planner on the task of `env_cfg`."""
+    """The probe's figures (module docstring) for a learned planner on the task of `env_cfg`.
+
+    The simulator's part runs state after state; the planner's part once for all states, as a batch of
+    episodes (`LatentPlanner.reset_batch`: each state's energy and sub-goal as it would be planned alone)."""
     model = planner.model
     horizon, k = planner.cfg.cem.horizon, model.frame_stack
     candidates = direction_candidates(horizon, model.action_dim).to(planner.device)
@@ -173,43 +176,51 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
     stride = model.strides[0] if getattr(model, "levels", 1) >= 2 else None
     distance_kind = planner.cfg.objective.distance
     env = make_env(env_cfg)
-    rank, improves, regret, moving, still, toward, expert_rank, expert_ratio = [], [], [], [], [], [], [], []
+    seeds, goals, histories, start_distances, all_runs, experts = [], [], [], [], [], []
     try:
         for i in range(cfg.states):
             seed, buffer = probe_state(env, cfg, i, k)
-            goal = ObservationStack.repeat(env.goal_observation(), k)
-            start, start_distance, frames = env.sim_state(), env.distance(), list(buffer.frames)
-
-            planner.reset(goal, seed)
-            energy = (-planner.sequence_scorer(buffer.stack())(candidates)).cpu().numpy()
-            runs = [simulate(env, start, frames, a, min(stride or 1, horizon) - 1) for a in actions_np]
-            outcome = np.array([r["distance"] for r in runs])
-
-            best = int(energy.argmin())
-            rank.append(rank_correlation(energy, outcome))
-            improves.append(float(outcome[best] <= start_distance - cfg.improve_margin_m))
-            regret.append(float(outcome[best] - outcome.min()))
-
-            goal_z = planner.goal_z1
-            finals = [r["stack"] for r in runs]
-            moving_z = encode_stacks(model, finals)
-            still_z = encode_stacks(model, [ObservationStack.repeat(at_rest(s), k) for s in finals])
-            moving.append(rank_correlation(latent_distance(moving_z, goal_z, distance_kind).cpu().numpy(), outcome))
-            still.append(rank_correlation(latent_distance(still_z, goal_z, distance_kind).cpu().numpy(), outcome))
-
+            seeds.append(seed)
+            goals.append(ObservationStack.repeat(env.goal_observation(), k))
+            histories.append(buffer.stack())
+            start, frames = env.sim_state(), list(buffer.frames)
+            start_distances.append(env.distance())
+            all_runs.append([simulate(env, start, frames, a, min(stride or 1, horizon) - 1) for a in actions_np])
             if stride is not None:
-                proposal = level2_subgoal(planner, buffer.stack())
-                bank = encode_stacks(model, [r["record_stack"] for r in runs], level=2)
-                gaps = latent_distance(bank, proposal, distance_kind)
-                toward.append(float(runs[int(gaps.argmin())]["record_distance"] < start_distance))
-                expert = expert_stack(env, start, frames, min(stride, horizon), np.random.default_rng(seed))
-                expert_z = encode_stacks(model, [expert], level=2)
-                expert_gap = latent_distance(expert_z, proposal, distance_kind)
-                expert_rank.append(float((gaps > expert_gap).float().mean()))
-                stay_gap = latent_distance(encode_stacks(model, [buffer.stack()], level=2), expert_z, distance_kind)
-                expert_ratio.append(float(expert_gap / stay_gap.clamp_min(1e-9)))
+                experts.append(expert_stack(env, start, frames, min(stride, horizon), np.random.default_rng(seed)))
     finally:
         env.close()
+
+    rows = list(range(cfg.states))
+    planner.reset_batch(goals, seeds)
+    _, _, score = planner.batch_prepare(histories, rows)
+    energies = (-score(candidates.expand(len(rows), *candidates.shape))).cpu().numpy()
+    proposals = level2_subgoals(planner, histories, rows) if stride is not None else None
+    rank, improves, regret, moving, still, toward, expert_rank, expert_ratio = [], [], [], [], [], [], [], []
+    for i, (energy, runs, start_distance) in enumerate(zip(energies, all_runs, start_distances)):
+        outcome = np.array([r["distance"] for r in runs])
+        best = int(energy.argmin())
+        rank.append(rank_correlation(energy, outcome))
+        improves.append(float(outcome[best] <= start_distance - cfg.improve_margin_m))
+        regret.append(float(outcome[best] - outcome.min()))
+
+        goal_z = planner.goals_z1[i : i + 1]
+        finals = [r["stack"] for r in runs]
+        moving_z = encode_stacks(model, finals)
+        still_z = encode_stacks(model, [ObservationStack.repeat(at_rest(s), k) for s in finals])
+        moving.append(rank_correlation(latent_distance(moving_z, goal_z, distance_kind).cpu().numpy(), outcome))
+        still.append(rank_correlation(latent_distance(still_z, goal_z, distance_kind).cpu().numpy(), outcome))
+
+        if proposals is not None:
+            proposal = proposals[i : i + 1]
+            bank = encode_stacks(model, [r["record_stack"] for r in runs], level=2)
+            gaps = latent_distance(bank, proposal, distance_kind)
+            toward.append(float(runs[int(gaps.argmin())]["record_distance"] < start_distance))
+            expert_z = encode_stacks(model, [experts[i]], level=2)
+            expert_gap = latent_distance(expert_z, proposal, distance_kind)
+            expert_rank.append(float((gaps > expert_gap).float().mean()))
+            stay_gap = latent_distance(encode_stacks(model, [histories[i]], level=2), expert_z, distance_kind)
+            expert_ratio.append(float(expert_gap / stay_gap.clamp_min(1e-9)))
     figures = {
         "probe_rank_corr": float(np.median(rank)),
         "probe_best_improves": float(np.mean(improves)),
@@ -230,14 +241,16 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
     return figures
 
 
-def level2_subgoal(planner: Any, history: ObservationStack) -> torch.Tensor:
-    """The level-2 sub-goal the planner hands level 1 from this history [1, D2]: the hierarchical planner's
-    own (planned or predicted, `planner.level2`), else the model's Eq. 7 prediction toward the goal."""
+def level2_subgoals(planner: Any, histories: list[ObservationStack], rows: list[int]) -> torch.Tensor:
+    """The level-2 sub-goal the planner hands level 1 from each history [R, D2] (after the batch's energy, so a
+    planned one is the next plan of each state's level-2 CEM): the hierarchical planner's own (planned or
+    predicted, `planner.level2`), else the model's Eq. 7 prediction toward the goal."""
     model = planner.model
-    z1 = model.encode(history.batch(planner.device))
+    z1 = torch.cat([model.encode(history.batch(planner.device)) for history in histories])
     if hasattr(planner, "subgoals"):
-        return planner.subgoals(z1)[0]
-    return model.propose_subgoal(model.lift(z1, 2), model.lift(planner.goal_z1, 2, target=True), level=2)
+        return planner.subgoals(z1, rows)[0]
+    goals = planner.goals_z1[rows]
+    return per_row(lambda z, g: model.propose_subgoal(model.lift(z, 2), model.lift(g, 2, target=True), level=2), z1, goals)
 
 
 def alternative_targets(start: dict, task: str) -> list[np.ndarray]:

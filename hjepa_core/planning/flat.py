@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from hjepa_core.planning.latent import LatentPlanner, RolloutScore
+from hjepa_core.planning.latent import LatentPlanner, RolloutScore, per_candidate
 
 
 class FlatPlanner(LatentPlanner):
@@ -34,5 +34,5 @@ class FlatPlanner(LatentPlanner):
         self.tokens = self.goals_z1 if levels == 1 else self.per_goal(lambda g: self.model.lift(g, 2, target=True))
 
     def batch_scorer(self, z1: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor, RolloutScore]:
-        goal = self.per_candidate(self.goals_z1[rows])
-        return self.tokens[rows], lambda latents, actions: self.objective(latents, goal, actions)
+        goals = self.goals_z1[rows]
+        return self.tokens[rows], lambda latents, actions: self.objective(latents, per_candidate(goals, latents), actions)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import torch
 
-from hjepa_core.planning.latent import LatentPlanner, RolloutScore, per_row
+from hjepa_core.planning.latent import LatentPlanner, RolloutScore, per_candidate, per_row
 from hjepa_core.planning.level2 import Level2Planner
 from hjepa_core.planning.objective import discounted_distance
 
@@ -106,14 +106,15 @@ class HierarchicalPlanner(LatentPlanner):
     def batch_scorer(self, z1: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor, RolloutScore]:
         subgoals = self.subgoals(z1, rows)
         self.last_subgoals = subgoals[0]
-        return subgoals[0], self.subgoal_score(self.per_candidate(torch.cat(subgoals, -1)), self.per_candidate(self.goals_z1[rows]))
+        return subgoals[0], self.subgoal_score(torch.cat(subgoals, -1), self.goals_z1[rows])
 
     def subgoal_score(self, target: torch.Tensor, goal: torch.Tensor) -> RolloutScore:
-        """Step 8's score of rollouts toward the sub-goals `target` and the final `goal` ([1, D] or one row per candidate)."""
+        """Step 8's score of rollouts [R*N, H, D1] toward each episode's sub-goals `target` [R, D] and final
+        `goal` [R, D1] (R = 1: one episode)."""
         weight, cfg = self.cfg.objective.final_goal_weight, self.cfg.objective
 
         def score(latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-            j = self.objective(self.lifted_rollout(latents), target, actions)
-            return j - weight * discounted_distance(latents, goal, cfg) if weight else j
+            j = self.objective(self.lifted_rollout(latents), per_candidate(target, latents), actions)
+            return j - weight * discounted_distance(latents, per_candidate(goal, latents), cfg) if weight else j
 
         return score

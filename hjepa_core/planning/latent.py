@@ -56,6 +56,12 @@ def per_row(fn: Callable[..., torch.Tensor], *tensors: torch.Tensor) -> torch.Te
     return torch.cat([fn(*(t[i : i + 1] for t in tensors)) for i in range(len(tensors[0]))])
 
 
+def per_candidate(rows_tensor: torch.Tensor, latents: torch.Tensor) -> torch.Tensor:
+    """A per-episode tensor [R, ...] repeated for each of its candidates, row-major like the rollouts
+    `latents` [R*N, ...] it is compared with: [R*N, ...] (a single row [1, ...] is the same as broadcast)."""
+    return rows_tensor.repeat_interleave(latents.shape[0] // rows_tensor.shape[0], 0)
+
+
 class LatentPlanner:
     """Base of the learned planners: subclasses say which conditioning token and target the CEM scores."""
 
@@ -144,14 +150,20 @@ class LatentPlanner:
     @torch.inference_mode()
     def act_batch(self, histories: list[ObservationStack], rows: list[int]) -> np.ndarray:
         """The first action [R, A] for each live episode `rows` (indices into the batch) from its history."""
+        z1, token, score = self.batch_prepare(histories, rows)
+        start = None
+        if self.uses_proposal and token is not None and self.cfg.cem.proposal_start:
+            start = per_row(lambda z, c: self.model.proposal_rollout(z, c, self.cfg.cem.horizon), z1, token)
+        return self.batch_cem.plan(score, rows, start)[:, 0].cpu().numpy().astype(np.float32)
+
+    def batch_prepare(self, histories: list[ObservationStack], rows: list[int]) -> tuple[torch.Tensor, torch.Tensor | None, Callable[[torch.Tensor], torch.Tensor]]:
+        """`prepare` for the batch's live `rows`: (z1 [R, D1], tokens [R, Dc] | None, the score of candidates
+        [R, N, H, A] -> [R, N]); the energy-landscape probe scores its candidates with it too."""
         if self.goals_z1 is None:
             raise RuntimeError("call reset_batch(goals, seeds) before planning")
         z1 = torch.cat([self.model.encode(history.batch(self.device)) for history in histories])  # [R, D1], per row
         token, score_fn = self.batch_scorer(z1, rows)
         weight = self.cfg.objective.proposal_weight if self.uses_proposal and token is not None else 0.0
-        start = None
-        if self.uses_proposal and token is not None and self.cfg.cem.proposal_start:
-            start = per_row(lambda z, c: self.model.proposal_rollout(z, c, self.cfg.cem.horizon), z1, token)
 
         def score(actions: torch.Tensor) -> torch.Tensor:  # [R, N, H, A] -> [R, N], as one batch of R*N rows
             r, n = actions.shape[:2]
@@ -159,15 +171,11 @@ class LatentPlanner:
             flat = actions.reshape(r * n, *actions.shape[2:])
             return self.rollout_score(z1.repeat_interleave(n, 0), token_n, flat, score_fn, weight).view(r, n)
 
-        return self.batch_cem.plan(score, rows, start)[:, 0].cpu().numpy().astype(np.float32)
+        return z1, token, score
 
     def per_goal(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
         """`fn` of each episode's goal embedding on its own (`per_row`), as `reset` computes it: [B, ...]."""
         return per_row(fn, self.goals_z1)
-
-    def per_candidate(self, rows_tensor: torch.Tensor) -> torch.Tensor:
-        """A per-episode tensor [R, ...] repeated for each of its CEM candidates [R*N, ...]."""
-        return rows_tensor.repeat_interleave(self.cfg.cem.samples, 0)
 
     def batch_scorer(self, z1: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor | None, RolloutScore]:
         """`scorer` for the live rows: (tokens [R, Dc] | None, the score of rollouts [R*N, H, D1], row-major)."""

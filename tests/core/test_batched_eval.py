@@ -121,7 +121,7 @@ def test_a_real_model_plans_each_batched_episode_as_alone(extra):
 
     push = EnvConfig(task="push", obs_mode="state", episode_steps=6)
     torch.manual_seed(0)
-    model = HJEPA(ModelConfig(preset="nano", obs_mode="state", state_dim=STATE_DIM, macro_action_dim=8)).eval()
+    model = HJEPA(ModelConfig(preset="nano", obs_mode="state", state_dim=STATE_DIM)).eval()
     planner = make_planner(PlannerConfig(**extra), model, push)
     seeds, envs = SEEDS, [make_env(push) for _ in SEEDS]
     sequential = [run_episode(make_env(push), planner, seed) for seed in seeds]
@@ -152,3 +152,30 @@ def test_batched_is_the_default_and_leaves_stored_specs_unchanged():
     sequential = EvalSpec(env=REACH, evaluation={"batched": False})
     assert sequential.model_dump()["evaluation"]["batched"] is False
     assert EvalSpec.model_validate(sequential.model_dump()) == sequential
+
+
+@pytest.mark.parametrize("name", ["flat", "hierarchical", "hierarchical-plan"])
+def test_the_probe_scores_a_batch_of_states_as_each_state_alone(name):
+    """The energy-landscape probe scores all its states in one batch (`batch_prepare`, `level2_subgoals`):
+    each state's energies and level-2 sub-goal are the ones the planner gives that state alone."""
+    from hjepa_core.evaluation.probe import direction_candidates, level2_subgoals
+    from hjepa_core.planning import ObservationStack
+
+    planner = _planner(name)
+    k, envs = planner.frame_stack, _envs(LENGTHS)
+    histories = [ObservationStack.repeat(env.reset(seed=seed)[0], k) for env, seed in zip(envs, SEEDS)]
+    goals = [ObservationStack.repeat(env.goal_observation(), k) for env in envs]
+    candidates = direction_candidates(planner.cfg.cem.horizon, 4)
+    alone_energy, alone_subgoal = [], []
+    for goal, history, seed in zip(goals, histories, SEEDS):
+        planner.reset(goal, seed)
+        alone_energy.append(planner.sequence_scorer(history)(candidates))
+        z1 = planner.model.encode(history.batch())
+        alone_subgoal.append(planner.subgoals(z1)[0] if name != "flat" else None)
+    rows = [0, 1, 2]
+    planner.reset_batch(goals, SEEDS)
+    energy = planner.batch_prepare(histories, rows)[2](candidates.expand(3, *candidates.shape))
+    assert torch.equal(energy, torch.stack(alone_energy))
+    assert len({float(e.max()) for e in energy}) == 3  # each state has its own energy
+    if name != "flat":
+        assert torch.equal(level2_subgoals(planner, histories, rows), torch.cat(alone_subgoal))
