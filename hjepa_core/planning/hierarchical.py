@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import torch
 
-from hjepa_core.planning.latent import LatentPlanner, RolloutScore
+from hjepa_core.planning.latent import LatentPlanner, RolloutScore, per_candidate, per_row
 from hjepa_core.planning.level2 import Level2Planner
 from hjepa_core.planning.objective import discounted_distance
 
@@ -57,10 +57,27 @@ class HierarchicalPlanner(LatentPlanner):
         if self.level2 is not None:
             self.level2.reset(seed)
 
-    def subgoals(self, z1: torch.Tensor) -> list[torch.Tensor]:
-        """Algorithm 1 line 4 at every upper level: [s_2, ..., s_L], each [1, D_l]. Level 2's is planned
-        (`planner.level2: plan`, `hjepa_core.planning.level2`) or predicted by Eq. 7; higher levels' by Eq. 7."""
+    @torch.inference_mode()
+    def reset_batch(self, goals, seeds: list[int]) -> None:
+        super().reset_batch(goals, seeds)
+        self.goals_up = [self.per_goal(lambda g: self.model.lift(g, level, target=True)) for level in self.upper_levels]
+        if self.level2 is not None:
+            self.level2.reset_batch(seeds)
+
+    def subgoals(self, z1: torch.Tensor, rows: list[int] | None = None) -> list[torch.Tensor]:
+        """Algorithm 1 line 4 at every upper level: [s_2, ..., s_L], each [1, D_l] (or [R, D_l] for the batch's
+        live `rows`). Level 2's is planned (`planner.level2: plan`, `hjepa_core.planning.level2`) or predicted
+        by Eq. 7; higher levels' by Eq. 7."""
         model = self.model
+        if rows is not None:  # the batch's live rows, each computed on its own (`per_row`)
+            goal_up = [goal[rows] for goal in self.goals_up]
+            subgoals = [per_row(lambda z, g: self.upper_subgoal(z, g, level), z1, goal)
+                        for level, goal in zip(self.upper_levels[1:], goal_up[1:])]
+            if self.level2 is None:
+                first = per_row(lambda z, g: self.upper_subgoal(z, g, 2), z1, goal_up[0])
+            else:
+                first = self.level2.plan_batch(per_row(lambda z: model.lift(z, 2), z1), goal_up[0], rows)
+            return [first, *subgoals]
         subgoals = [
             model.propose_subgoal(model.lift(z1, level), goal, level=level)
             for level, goal in zip(self.upper_levels[1:], self.goal_up[1:])
@@ -68,6 +85,10 @@ class HierarchicalPlanner(LatentPlanner):
         z2 = model.lift(z1, 2)
         first = self.level2.plan(z2, self.goal_up[0]) if self.level2 else model.propose_subgoal(z2, self.goal_up[0], 2)
         return [first, *subgoals]
+
+    def upper_subgoal(self, z1: torch.Tensor, goal: torch.Tensor, level: int) -> torch.Tensor:
+        """Eq. 7 at `level` from z1 [1, D1] toward the lifted goal [1, D_level]."""
+        return self.model.propose_subgoal(self.model.lift(z1, level), goal, level=level)
 
     def lifted_rollout(self, latents: torch.Tensor) -> torch.Tensor:
         """The rollout [N, H, D1] seen from the upper levels: [N, 1, D2 (+D3)] at the due steps, or [N, H, ...]."""
@@ -80,11 +101,20 @@ class HierarchicalPlanner(LatentPlanner):
     def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor, RolloutScore]:
         subgoals = self.subgoals(z1)
         self.last_subgoal = subgoals[0]
-        target = torch.cat(subgoals, -1)
-        weight, goal, cfg = self.cfg.objective.final_goal_weight, self.goal_z1, self.cfg.objective
+        return subgoals[0], self.subgoal_score(torch.cat(subgoals, -1), self.goal_z1)
+
+    def batch_scorer(self, z1: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor, RolloutScore]:
+        subgoals = self.subgoals(z1, rows)
+        self.last_subgoals = subgoals[0]
+        return subgoals[0], self.subgoal_score(torch.cat(subgoals, -1), self.goals_z1[rows])
+
+    def subgoal_score(self, target: torch.Tensor, goal: torch.Tensor) -> RolloutScore:
+        """Step 8's score of rollouts [R*N, H, D1] toward each episode's sub-goals `target` [R, D] and final
+        `goal` [R, D1] (R = 1: one episode)."""
+        weight, cfg = self.cfg.objective.final_goal_weight, self.cfg.objective
 
         def score(latents: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-            j = self.objective(self.lifted_rollout(latents), target, actions)
-            return j - weight * discounted_distance(latents, goal, cfg) if weight else j
+            j = self.objective(self.lifted_rollout(latents), per_candidate(target, latents), actions)
+            return j - weight * discounted_distance(latents, per_candidate(goal, latents), cfg) if weight else j
 
-        return subgoals[0], score
+        return score

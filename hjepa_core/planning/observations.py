@@ -46,3 +46,4 @@ class ObservationStack:
     def batch(self, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
         """The model's input: each array as a [1, k, ...] tensor (pixels stay uint8)."""
         return {k: torch.from_numpy(np.array(v)).unsqueeze(0).to(device) for k, v in self.arrays.items()}
+
