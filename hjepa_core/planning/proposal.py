@@ -3,7 +3,7 @@
 It acts pi(z¹_t, c¹) with the flat planner's token, the final goal (`hjepa_core.models.proposal`). Nothing
 is rolled out or scored, so the world model contributes only its encoder. Beside the flat and hierarchical
 planners, which plan around the same proposal, it answers what planning in the world model adds to the
-cloned policy (docs/results.md §18-§19). It scores no energy, so an evaluation runs no energy-landscape
+cloned policy (docs/results.md#hierarchy-upper-bound, #planning-over-the-proposal). It scores no energy, so an evaluation runs no energy-landscape
 probe for it (`scores_energy`): the model's energy is the flat planner's probe.
 """
 

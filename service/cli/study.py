@@ -25,7 +25,7 @@ from service.studies import SCALES, STUDIES, distinct_jobs, load_study
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("study", choices=sorted(STUDIES), help="the shipped study (examples/paper/)")
     parser.add_argument("--scale", choices=SCALES, required=True,
-                        help="cpu: about 2 h on a 2-core machine; paper: Table VII settings for a GPU cluster")
+                        help="cpu: the CPU-scale study (docs/results.md#paper-study-at-cpu-scale); paper: Table VII settings for a GPU cluster")
     parser.add_argument("--dry-run", action="store_true", help="print the sweeps and the distinct jobs; submit nothing")
     add_json_flag(parser)
     parser.add_argument("--api-url", help="default: HJEPA_API_URL or http://127.0.0.1:8000")
