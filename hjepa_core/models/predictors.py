@@ -172,7 +172,9 @@ class RolloutContext:
 
     level: int
     goal_tokens: Tensor | None  # [N, g, w] in the sequence (concat fusion), else None
-    modulations: list[Tensor]  # per block: [N, H, 6w] (action-conditioned, per step) or [N, 1, 6w]
+    # per block, per step: [N, 6w] (H steps when action-conditioned, else one); split once per rollout,
+    # since indexing the [N, H, 6w] tensor at every step makes backward build and sum H full-size zeros
+    modulations: list[tuple[Tensor, ...]]
     memory: list[Tensor | tuple[Tensor, Tensor] | None]  # per block: prepared cross-attention goal
 
 
@@ -224,7 +226,7 @@ class Predictor(nn.Module):
             cond = self.no_action.expand(n, 1, -1)
         if self.horizon is not None:
             cond = cond + self.horizon.weight[self.horizon_rows[spec.horizon_steps]]
-        modulations = [block.modulation(cond) for block in self.blocks]
+        modulations = [block.modulation(cond).unbind(1) for block in self.blocks]
 
         goal_tokens = memory = None
         if spec.goal_dim is not None:
@@ -243,5 +245,5 @@ class Predictor(nn.Module):
         if ctx.goal_tokens is not None:
             x = torch.cat([x, ctx.goal_tokens], dim=1)
         for block, modulation, memory in zip(self.blocks, ctx.modulations, ctx.memory):
-            x = block(x, modulation[:, min(index, modulation.shape[1] - 1)], memory)
+            x = block(x, modulation[min(index, len(modulation) - 1)], memory)
         return adapter.update(z, x)

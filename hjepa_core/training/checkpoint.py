@@ -5,7 +5,7 @@ the step, every RNG state (python, numpy, torch CPU and CUDA), the window sample
 collapse detector's state, the TrainSpec and the resolved ModelConfig, and the dataset's metadata
 (task, action_dim, image_size, obs_mode, state_dim, ...), which planners check their env against,
 and `compute`: what the run cost up to it (wall_s, cpu_s, gpu_s, flops_per_step, flops_total; see
-`hjepa_core.training.trainer`; absent from checkpoints written before issue 17 §4).
+`hjepa_core.training.trainer`; absent from checkpoints written before compute was recorded).
 Stopping at step n and resuming reproduces, on CPU, the weights an uninterrupted run has at any later
 step. Files are written to a temp name and renamed, so a reader never sees half a checkpoint.
 """

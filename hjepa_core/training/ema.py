@@ -24,8 +24,17 @@ def ema_momentum(step: int, total_steps: int, start: float, end: float) -> float
 
 @torch.no_grad()
 def ema_update(target: nn.Module, online: nn.Module, momentum: float) -> None:
-    """Eq. 8 (corrected): θ_target ← m θ_target + (1 − m) θ_online for every parameter; buffers are copied."""
-    for t, o in zip(target.parameters(), online.parameters(), strict=True):
-        t.mul_(momentum).add_(o.detach(), alpha=1.0 - momentum)
-    for t, o in zip(target.buffers(), online.buffers(), strict=True):
-        t.copy_(o)
+    """Eq. 8 (corrected): θ_target ← m θ_target + (1 − m) θ_online for every parameter; buffers are copied.
+
+    Written as θ_target + (1 − m)(θ_online − θ_target), one foreach lerp over all parameters: a loop of
+    per-tensor updates costs more in dispatch than in arithmetic at these model sizes."""
+    targets, onlines = list(target.parameters()), [p.detach() for p in online.parameters()]
+    if len(targets) != len(onlines):
+        raise ValueError(f"ema_update: {len(targets)} target parameters for {len(onlines)} online ones")
+    if targets:
+        torch._foreach_lerp_(targets, onlines, 1.0 - momentum)
+    target_buffers, online_buffers = list(target.buffers()), list(online.buffers())
+    if len(target_buffers) != len(online_buffers):
+        raise ValueError(f"ema_update: {len(target_buffers)} target buffers for {len(online_buffers)} online ones")
+    if target_buffers:
+        torch._foreach_copy_(target_buffers, online_buffers)

@@ -12,7 +12,7 @@ steps, from step 0, the losses and diagnostics go to the MetricLogger and the co
 every checkpoint a cheap energy-landscape probe (`hjepa_core.evaluation.probe`, `probe_states` states
 in the dataset's env) is logged by step too: whether the energy can plan, before any closed loop.
 
-Compute (issue 17 §4, `hjepa_core.compute`): every checkpoint records under `compute` the run's wall
+Compute (`hjepa_core.compute`): every checkpoint records under `compute` the run's wall
 time, CPU-seconds and GPU-seconds so far (from `train()`'s start, dataset loading included, plus what
 the checkpoint it resumed from had recorded) and its FLOPs: `flops_per_step` is counted once, on the
 first step a process runs (or taken from the checkpoint it resumed from), with torch's FLOP counter
@@ -55,6 +55,7 @@ from hjepa_core.training.checkpoint import (
 from hjepa_core.training.collapse import CollapseDetector
 from hjepa_core.training.ema import ema_momentum, ema_update
 from hjepa_core.training.metrics import dimension_std, rankme, sensitivity
+from hjepa_core.training.optimizer import build_optimizer, clip_gradients, load_optimizer_state
 from hjepa_core.training.proposal import fit_proposal
 from hjepa_core.training.objective import BatchLosses, compute_losses
 
@@ -149,9 +150,8 @@ class Trainer:
         self.model = HJEPA(self.model_config, spec.ablations)
         self.model.set_input_statistics(input_statistics(dataset))
         self.model.to(self.device)
-        self.optimizer = torch.optim.AdamW(
-            self.model.online_parameters(), lr=self.cfg.lr, betas=self.cfg.betas, weight_decay=self.cfg.weight_decay
-        )
+        self.params = self.model.online_parameters()
+        self.optimizer = build_optimizer(self.params, self.cfg)
         cuda = self.device.type == "cuda"
         self.amp_dtype = torch.bfloat16 if cuda and torch.cuda.is_bf16_supported() else torch.float16
         self.use_amp = cuda and self.cfg.amp
@@ -180,7 +180,7 @@ class Trainer:
             losses = self.forward_backward(batch)
         if self.cfg.grad_clip_norm is not None:
             self.scaler.unscale_(self.optimizer)
-            torch.nn.utils.clip_grad_norm_(self.model.online_parameters(), self.cfg.grad_clip_norm)
+            clip_gradients(self.params, self.cfg.grad_clip_norm)
         self.scaler.step(self.optimizer)
         self.scaler.update()
         momentum = ema_momentum(step, self.cfg.steps, self.cfg.ema_momentum, self.cfg.ema_momentum_end)
@@ -288,7 +288,7 @@ class Trainer:
         if payload["dataset"]["dataset_hash"] != self.dataset_info["dataset_hash"]:
             raise ValueError("resume_from: the checkpoint was trained on a different dataset")
         self.model.load_state_dict(payload["model"])
-        self.optimizer.load_state_dict(payload["optimizer"])
+        load_optimizer_state(self.optimizer, payload["optimizer"])
         self.scaler.load_state_dict(payload["scaler"])
         self.sampler.load_state_dict(payload["sampler"])
         self.detector.load_state_dict(payload["collapse"])
