@@ -117,16 +117,24 @@ class PredictorBlock(nn.Module):
         self.norm_mlp = nn.LayerNorm(dim, elementwise_affine=False)
         self.mlp = mlp(dim, int(dim * mlp_ratio), dim)
         self.modulation = nn.Linear(dim, self.MODULATIONS * dim)
+        # which of the six modulations are centred on 1 (the scales and gates), added once per rollout
+        centre = torch.tensor([0.0, 1.0, 1.0, 0.0, 1.0, 1.0]).repeat_interleave(dim)
+        self.register_buffer("centre", centre, persistent=False)
+
+    def modulate(self, cond: Tensor) -> Tensor:
+        """cond [..., d] -> [..., 6d]: shift, 1 + scale, 1 + gate for the attention and the MLP branch.
+        Gates and scales are centred on 1 so an untrained block passes both branches through."""
+        return self.modulation(cond) + self.centre
 
     def forward(self, x: Tensor, modulation: Tensor, memory: Tensor | tuple[Tensor, Tensor] | None) -> Tensor:
-        """x [N, T, d]; modulation [N, 6d] (this block's `self.modulation(cond)`, computed ahead);
-        memory: the cross-attention's `prepare`d goal, or None."""
+        """x [N, T, d]; modulation [N, 6d] (this block's `modulate(cond)`, computed ahead);
+        memory: the cross-attention's `prepare`d goal, or None. addcmul fuses each modulation's multiply
+        and add: at these widths a block's time is dispatch, so fewer ops is faster, forward and backward."""
         shift_a, scale_a, gate_a, shift_m, scale_m, gate_m = modulation[:, None].chunk(self.MODULATIONS, dim=-1)
-        # gates are centred on 1 so an untrained block passes both branches through
-        x = x + (1 + gate_a) * self.attn(self.norm_attn(x) * (1 + scale_a) + shift_a)
+        x = torch.addcmul(x, gate_a, self.attn(torch.addcmul(shift_a, self.norm_attn(x), scale_a)))
         if self.cross is not None and memory is not None:
             x = x + self.cross(x, memory)
-        return x + (1 + gate_m) * self.mlp(self.norm_mlp(x) * (1 + scale_m) + shift_m)
+        return torch.addcmul(x, gate_m, self.mlp(torch.addcmul(shift_m, self.norm_mlp(x), scale_m)))
 
 
 class LevelAdapter(nn.Module):
@@ -226,7 +234,7 @@ class Predictor(nn.Module):
             cond = self.no_action.expand(n, 1, -1)
         if self.horizon is not None:
             cond = cond + self.horizon.weight[self.horizon_rows[spec.horizon_steps]]
-        modulations = [block.modulation(cond).unbind(1) for block in self.blocks]
+        modulations = [block.modulate(cond).unbind(1) for block in self.blocks]
 
         goal_tokens = memory = None
         if spec.goal_dim is not None:

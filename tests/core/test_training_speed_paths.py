@@ -20,15 +20,7 @@ from hjepa_core.data import collect
 from hjepa_core.models import HJEPA
 from hjepa_core.training import ema_update, read_checkpoint, train
 from hjepa_core.training.optimizer import build_optimizer, load_optimizer_state
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """The test machine's cores are shared: one intra-op thread is faster and steadier."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+from tests.core.test_training import one_thread  # noqa: F401  (autouse: one intra-op thread on shared cores)
 
 
 @pytest.fixture(scope="module")
