@@ -7,7 +7,7 @@ Each sample is a step t of a trajectory, a goal index g drawn uniformly from (t,
 trajectory, and the action the data took at t: pi learns to take, from z¹_t, the step that the data
 took toward wherever it went next (goal-conditioned supervised learning with hindsight relabelling).
 
-Why after training and not inside Eq. 12 (docs/results.md §12): a head trained jointly at the world
+Why after training and not inside Eq. 12 (docs/results.md#action-proposal): a head trained jointly at the world
 model's learning rate on moving latents reached 25 % on Push validation episodes, the same head fitted
 on the final latents 95-100 %. The world model's weights are never touched here.
 """
