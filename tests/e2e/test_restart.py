@@ -24,7 +24,7 @@ from tests.workers.conftest import free_port
 from workers.tracking import RUN_KEY_TAG
 
 START_TIMEOUT_S = 120  # importing torch, Ray and MLflow and starting Ray, with room for a loaded machine
-SWEEP_TIMEOUT_S = 240
+SWEEP_TIMEOUT_S = 600  # four trainings, each closing with the energy probe, on a machine the suite loads
 LEASE_S = 6.0
 
 

@@ -22,7 +22,7 @@ from workers.tasks import latest_checkpoint, ray_options, run_train
 from workers.tracking import RUN_KEY_TAG, RUN_TAGS
 
 YAML = {"content-type": "application/yaml"}
-SWEEP_TIMEOUT_S = 240  # a few seconds of work; Ray workers importing torch on a loaded machine take long
+SWEEP_TIMEOUT_S = 600  # a few CPU-seconds per training (its closing probe included); Ray workers importing torch on a loaded machine take long
 
 
 def submit(client: TestClient, service, text: str) -> int:
