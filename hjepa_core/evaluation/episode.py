@@ -107,14 +107,14 @@ def run_episode(
     log = EpisodeLog(seed=seed, reads_state=bool(planner.reads_state))
     if isinstance(planner, StatePlanner) and planner.reads_state:
         planner.reset(seed)
-        step_fn = lambda: planner.act_on_state(env.sim_state())  # noqa: E731 (the baseline path)
+        step_fn = lambda: (planner.act_on_state(env.sim_state()), None)  # noqa: E731 (the baseline path)
         buffer = None
     elif isinstance(planner, ObservationPlanner) and not planner.reads_state:
         goal = env.goal_observation()
         planner.reset(ObservationStack.repeat(goal, planner.frame_stack), seed)
         buffer = FrameBuffer(planner.frame_stack)
         buffer.reset(obs)
-        step_fn = lambda: planner.act(buffer.stack())  # noqa: E731 (observations only)
+        step_fn = lambda: observed_step(planner, buffer.stack())  # noqa: E731 (observations only)
     else:
         raise TypeError(f"{type(planner).__name__} is neither an ObservationPlanner nor a StatePlanner")
     if record:
@@ -126,9 +126,9 @@ def run_episode(
     done = False
     while not done:
         start = time.perf_counter()
-        action = np.asarray(step_fn(), dtype=np.float32)
+        action, subgoal = step_fn()
+        action = np.asarray(action, dtype=np.float32)
         log.plan_ms.append(1000.0 * (time.perf_counter() - start))
-        subgoal = getattr(planner, "last_subgoal", None)
         obs, _, terminated, truncated, info = env.step(action)
         if buffer is not None:
             buffer.push(obs)
@@ -144,6 +144,22 @@ def run_episode(
     return log
 
 
+def observed_step(planner: ObservationPlanner, history: ObservationStack) -> tuple[np.ndarray, Any]:
+    """(action, the level-2 sub-goal behind it | None): learned planners return theirs (`step`), others have none."""
+    if hasattr(planner, "step"):
+        step = planner.step(history)
+        return step.action, step.subgoal
+    return planner.act(history), None
+
+
+def observed_batch_step(planner: Any, histories: list[ObservationStack], rows: list[int]) -> tuple[np.ndarray, Any]:
+    """`observed_step` for the batch's live `rows`: (actions [R, A], sub-goals [R, D2] | None)."""
+    if hasattr(planner, "step_batch"):
+        step = planner.step_batch(histories, rows)
+        return step.action, step.subgoal
+    return planner.act_batch(histories, rows), None
+
+
 def supports_batch(planner: Any) -> bool:
     """Whether `run_batch` can play this planner (the oracle, whose candidates run in a simulator copy, cannot)."""
     return hasattr(planner, "act_batch" if not planner.reads_state else "act_on_states")
@@ -157,14 +173,14 @@ def run_batch(envs: Sequence[Any], planner: Any, seeds: Sequence[int], record: S
     if planner.reads_state:
         planner.reset_batch(list(seeds))
         buffers = None
-        plan = lambda rows: planner.act_on_states([envs[b].sim_state() for b in rows], rows)  # noqa: E731 (baselines)
+        plan = lambda rows: (planner.act_on_states([envs[b].sim_state() for b in rows], rows), None)  # noqa: E731 (baselines)
     else:
         goals = [ObservationStack.repeat(env.goal_observation(), planner.frame_stack) for env in envs]
         planner.reset_batch(goals, list(seeds))
         buffers = [FrameBuffer(planner.frame_stack) for _ in envs]
         for buffer, obs in zip(buffers, observations):
             buffer.reset(obs)
-        plan = lambda rows: planner.act_batch([buffers[b].stack() for b in rows], rows)  # noqa: E731 (observations only)
+        plan = lambda rows: observed_batch_step(planner, [buffers[b].stack() for b in rows], rows)  # noqa: E731 (observations only)
     for b, (env, obs) in enumerate(zip(envs, observations)):
         if record[b]:
             logs[b].observations.append(obs)
@@ -175,9 +191,9 @@ def run_batch(envs: Sequence[Any], planner: Any, seeds: Sequence[int], record: S
     live = list(range(len(envs)))
     while live:
         start = time.perf_counter()
-        actions = np.asarray(plan(live), dtype=np.float32)
+        actions, subgoals = plan(live)
+        actions = np.asarray(actions, dtype=np.float32)
         per_action_ms = 1000.0 * (time.perf_counter() - start) / len(live)  # the batch's planning time, shared
-        subgoals = getattr(planner, "last_subgoals", None)
         still = []
         for j, b in enumerate(live):
             obs, _, terminated, truncated, info = envs[b].step(actions[j])

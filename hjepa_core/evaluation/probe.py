@@ -11,7 +11,7 @@ outcome is the same and nothing can be ranked. In each probe state:
 
 - candidates: the 26 constant directions of {-1, 0, 1}^3 minus 0, at unit norm, gripper still, over the
   planner's horizon H;
-- energy: minus the planner's own Eq. 14 score of each candidate (`LatentPlanner.sequence_scorer`), from the
+- energy: minus the planner's own Eq. 14 score of each candidate (`LatentPlanner.scorer`), from the
   observed history toward the goal observation;
 - outcome: the task distance (`env.distance()`) after running the candidate in the restored simulator.
 
@@ -193,7 +193,7 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
 
     rows = list(range(cfg.states))
     planner.reset_batch(goals, seeds)
-    _, _, score = planner.batch_prepare(histories, rows)
+    score = planner.scorer(histories, rows)
     energies = (-score(candidates.expand(len(rows), *candidates.shape))).cpu().numpy()
     proposals = level2_subgoals(planner, histories, rows) if stride is not None else None
     rank, improves, regret, moving, still, toward, expert_rank, expert_ratio = [], [], [], [], [], [], [], []
@@ -246,7 +246,7 @@ def level2_subgoals(planner: Any, histories: list[ObservationStack], rows: list[
     planned one is the next plan of each state's level-2 CEM): the hierarchical planner's own (planned or
     predicted, `planner.level2`), else the model's Eq. 7 prediction toward the goal."""
     model = planner.model
-    z1 = torch.cat([model.encode(history.batch(planner.device)) for history in histories])
+    z1 = planner.encode(histories)
     if hasattr(planner, "subgoals"):
         return planner.subgoals(z1, rows)[0]
     goals = planner.goals_z1[rows]
@@ -312,7 +312,7 @@ def level2_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
             outcome = np.array([simulate(env, start, frames, plan, 0)["distance"] for plan in plans])
             z2 = model.lift(model.encode(buffer.stack().batch(planner.device)), 2)
             chunks = torch.as_tensor(plans, device=planner.device).view(len(plans), horizon, stride, -1)
-            energy = level2.chunk_energy(z2, model.lift(planner.goal_z1, 2, target=True), chunks).cpu().numpy()
+            energy = level2.chunk_energy(z2, model.lift(planner.goals_z1, 2, target=True), chunks).cpu().numpy()
             best = int(energy.argmin())
             rank.append(rank_correlation(energy, outcome))
             improves.append(float(outcome[best] <= start_distance - cfg.improve_margin_m))
@@ -360,7 +360,7 @@ def contact_fidelity(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> floa
             buffer.frames[-1] = env.observe()
             outcomes = encode_stacks(model, [pushed, buffer.stack()])
             z1 = model.encode(history.batch(planner.device))
-            token, _ = planner.scorer(z1)
+            token = planner.targets(z1).token
             plan = torch.as_tensor(np.array(actions), device=planner.device)[None]
             predicted = model.rollout(z1, plan, token)[:, -1]
             gaps = latent_distance(predicted, outcomes, planner.cfg.objective.distance)

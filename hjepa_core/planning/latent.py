@@ -1,4 +1,4 @@
-"""What the flat and hierarchical planners share: a world model, a CEM, and observations only.
+"""What the learned planners share: a world model, a CEM, observations only, and one score.
 
 A learned planner is built from a model and its config, never from an env. It receives the goal
 observation at `reset` and the last k observations at `act`, both as read-only `ObservationStack`s, so no
@@ -8,6 +8,10 @@ evaluation, a failure seen in peer projects).
 The world model is anything with the planning interface of `hjepa_core.models` (`HJEPA`):
 `levels`, `strides`, `latent_dims`, `action_dim`, `frame_stack`, `encode`, `encode_goal`, `lift`,
 `rollout`, `propose_subgoal`, and optionally `action_proposal` / `propose_action` / `proposal_rollout`.
+
+A planner says only what it aims at (`targets`: the flat planner the final goal, the hierarchical one its
+sub-goals); how candidates are scored toward those targets is `hjepa_core.planning.objective.plan_score`,
+for every planner alike.
 
 With an action proposal (the paper's "short action proposal", `hjepa_core.models.proposal`) and
 `planner.use_proposal` (the default; off, CEM plans on the energy alone, as the paper's planner does), CEM plans
@@ -19,6 +23,7 @@ would do at the candidate's own predicted states.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,11 +32,11 @@ import torch
 from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.devices import resolve_device
 from hjepa_core.planning.cem import CEM, BatchCEM
-from hjepa_core.planning.objective import planning_objective, proposal_deviation
+from hjepa_core.planning.objective import PlanTargets, plan_score
 from hjepa_core.planning.observations import ObservationStack
 
-RolloutScore = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-"""(predicted z1 [N, H, D1], actions [N, H, A]) -> J [N] (Eq. 14, higher is better)."""
+CandidateScore = Callable[[torch.Tensor], torch.Tensor]
+"""Candidates [R, N, H, A] (N per episode row) -> J [R, N] (higher is better)."""
 
 
 def model_device(model: Any) -> torch.device:
@@ -56,14 +61,40 @@ def per_row(fn: Callable[..., torch.Tensor], *tensors: torch.Tensor) -> torch.Te
     return torch.cat([fn(*(t[i : i + 1] for t in tensors)) for i in range(len(tensors[0]))])
 
 
-def per_candidate(rows_tensor: torch.Tensor, latents: torch.Tensor) -> torch.Tensor:
-    """A per-episode tensor [R, ...] repeated for each of its candidates, row-major like the rollouts
-    `latents` [R*N, ...] it is compared with: [R*N, ...] (a single row [1, ...] is the same as broadcast)."""
-    return rows_tensor.repeat_interleave(latents.shape[0] // rows_tensor.shape[0], 0)
+@dataclass(frozen=True)
+class Step:
+    """One planning step: the first action(s) and the level-2 sub-goal(s) handed to level 1, if any."""
+
+    action: np.ndarray  # [A], or [R, A] for a batch's live rows
+    subgoal: torch.Tensor | None  # s² [1, D2], or [R, D2]
+
+
+def placed_device(cfg: PlannerConfig, model: Any) -> torch.device:
+    """Where a learned planner runs (`planner.device`), which must be where the model lives."""
+    device = planner_device(cfg.device, model)
+    if model_device(model) != device:
+        raise ValueError(f"planner.device={cfg.device!r} resolves to {device}, the model is on {model_device(model)}")
+    return device
+
+
+def encode_rows(model: Any, stacks: list[ObservationStack], device: torch.device, goal: bool = False) -> torch.Tensor:
+    """Each stack's latent [R, D1], one at a time (`per_row`'s reason); goals by the target encoder, as training
+    embeds them."""
+    encode = model.encode_goal if goal else model.encode
+    return torch.cat([encode(stack.batch(device)) for stack in stacks])
+
+
+def live(rows: list[int] | None) -> list[int] | slice:
+    """Index of the batch's live `rows`; None is the single episode of `reset`."""
+    return slice(None) if rows is None else rows
 
 
 class LatentPlanner:
-    """Base of the learned planners: subclasses say which conditioning token and target the CEM scores."""
+    """Base of the learned planners: subclasses say what CEM aims at (`targets`), `plan_score` scores it.
+
+    One episode (`reset` / `act`) is a batch of one row; several (`reset_batch` / `act_batch`, from
+    `hjepa_core.evaluation.episode.run_batch`) plan row b as `reset` / `act` plan episode b alone, each with
+    its own seeded CEM stream (`BatchCEM`)."""
 
     reads_state = False
     scores_energy = True  # CEM maximises the energy (Eq. 14): what the energy-landscape probe measures
@@ -71,26 +102,14 @@ class LatentPlanner:
     def __init__(self, cfg: PlannerConfig, model: Any) -> None:
         self.cfg = cfg
         self.model = model
-        self.device = planner_device(cfg.device, model)
-        if model_device(model) != self.device:
-            raise ValueError(f"planner.device={cfg.device!r} resolves to {self.device}, the model is on {model_device(model)}")
+        self.device = placed_device(cfg, model)
         self.cem = CEM(cfg.cem, model.action_dim, self.device)
-        self.batch_cem = BatchCEM(cfg.cem, model.action_dim, self.device)  # `reset_batch` / `act_batch`
-        self.goals_z1: torch.Tensor | None = None  # the batch's goal embeddings [B, D1]
-        self.last_subgoals: torch.Tensor | None = None  # the level-2 sub-goals of the last batched step [R, D2]
-        self.goal_z1: torch.Tensor | None = None
-        self.last_subgoal: torch.Tensor | None = None  # the level-2 sub-goal of the last step, if any
+        self.batch_cem = BatchCEM(cfg.cem, model.action_dim, self.device)
+        self.goals_z1: torch.Tensor | None = None  # the episodes' goal embeddings [B, D1] (B = 1 after `reset`)
 
     @property
     def frame_stack(self) -> int:
         return self.model.frame_stack
-
-    @torch.inference_mode()
-    def reset(self, goal: ObservationStack, seed: int) -> None:
-        """A new episode: embed the goal once with the target encoder (how training embeds goals), reseed CEM."""
-        self.goal_z1 = self.model.encode_goal(goal.batch(self.device))  # [1, D1]
-        self.last_subgoal = None
-        self.cem.reset(seed)
 
     @property
     def uses_proposal(self) -> bool:
@@ -98,92 +117,71 @@ class LatentPlanner:
         return self.cfg.use_proposal and getattr(self.model, "action_proposal", None) is not None
 
     @torch.inference_mode()
-    def act(self, history: ObservationStack) -> np.ndarray:
-        z1, token, score = self.prepare(history)
-        start = None
-        if self.uses_proposal and token is not None and self.cfg.cem.proposal_start:
-            start = self.model.proposal_rollout(z1, token, self.cfg.cem.horizon)[0]
-        return self.cem.plan(score, start)[0].cpu().numpy().astype(np.float32)
-
-    @torch.inference_mode()
-    def sequence_scorer(self, history: ObservationStack) -> Callable[[torch.Tensor], torch.Tensor]:
-        """The function CEM maximises from this history: action sequences [N, H, A] -> J [N] (Eq. 14).
-        The energy-landscape probe scores its candidates with the same function."""
-        return self.prepare(history)[2]
-
-    def prepare(self, history: ObservationStack) -> tuple[torch.Tensor, torch.Tensor | None, Callable[[torch.Tensor], torch.Tensor]]:
-        """Encode the history once: (z1 [1, D1], level 1's token [1, Dc] | None, the sequence score)."""
-        if self.goal_z1 is None:
-            raise RuntimeError("call reset(goal, seed) before planning")
-        z1 = self.model.encode(history.batch(self.device))  # [1, D1]
-        token, score_fn = self.scorer(z1)
-        weight = self.cfg.objective.proposal_weight if self.uses_proposal and token is not None else 0.0
-
-        def score(actions: torch.Tensor) -> torch.Tensor:
-            n = actions.shape[0]
-            token_n = token.expand(n, -1) if token is not None else None
-            return self.rollout_score(z1.expand(n, -1), token_n, actions, score_fn, weight)
-
-        return z1, token, score
-
-    def rollout_score(self, z1: torch.Tensor, token: torch.Tensor | None, actions: torch.Tensor,
-                      score_fn: RolloutScore, weight: float) -> torch.Tensor:
-        """J [N] of candidates [N, H, A] rolled out from z1 [N, D1] with tokens [N, Dc] | None, less the
-        proposal term when `weight`."""
-        latents = self.model.rollout(z1, actions, token)
-        j = score_fn(latents, actions)
-        if weight:
-            states = torch.cat([z1[:, None], latents[:, :-1]], dim=1)  # z_t … z_{t+H-1}
-            j = j - weight * proposal_deviation(actions, self.model.propose_action(states, token[:, None]))
-        return j
-
-    # Several episodes at once (`hjepa_core.evaluation.episode.run_batch`): row b of the batch is episode b,
-    # planned as `reset` / `act` plan it alone, with its own seeded CEM stream (`BatchCEM`).
+    def reset(self, goal: ObservationStack, seed: int) -> None:
+        """A new episode: embed the goal once (Algorithm 1 line 2; it does not move), reseed CEM."""
+        self.start_episodes([goal])
+        self.cem.reset(seed)
 
     @torch.inference_mode()
     def reset_batch(self, goals: list[ObservationStack], seeds: list[int]) -> None:
-        """New episodes, one per goal: embed each goal (one at a time, as `reset` does), reseed each row's CEM."""
-        self.goals_z1 = torch.cat([self.model.encode_goal(goal.batch(self.device)) for goal in goals])  # [B, D1]
-        self.last_subgoals = None
+        """New episodes, one per goal, each embedded as `reset` embeds it; each row's CEM reseeded."""
+        self.start_episodes(goals)
         self.batch_cem.reset(seeds)
 
-    @torch.inference_mode()
-    def act_batch(self, histories: list[ObservationStack], rows: list[int]) -> np.ndarray:
-        """The first action [R, A] for each live episode `rows` (indices into the batch) from its history."""
-        z1, token, score = self.batch_prepare(histories, rows)
-        start = None
-        if self.uses_proposal and token is not None and self.cfg.cem.proposal_start:
-            start = per_row(lambda z, c: self.model.proposal_rollout(z, c, self.cfg.cem.horizon), z1, token)
-        return self.batch_cem.plan(score, rows, start)[:, 0].cpu().numpy().astype(np.float32)
+    def start_episodes(self, goals: list[ObservationStack]) -> None:
+        """Embed each episode's goal; subclasses add what else they derive from it once per episode."""
+        self.goals_z1 = encode_rows(self.model, goals, self.device, goal=True)
 
-    def batch_prepare(self, histories: list[ObservationStack], rows: list[int]) -> tuple[torch.Tensor, torch.Tensor | None, Callable[[torch.Tensor], torch.Tensor]]:
-        """`prepare` for the batch's live `rows`: (z1 [R, D1], tokens [R, Dc] | None, the score of candidates
-        [R, N, H, A] -> [R, N]); the energy-landscape probe scores its candidates with it too."""
+    def targets(self, z1: torch.Tensor, rows: list[int] | None = None) -> PlanTargets:
+        """What CEM aims at from z1 [R, D1], for the batch's live `rows` (None: the episode of `reset`)."""
+        raise NotImplementedError
+
+    def encode(self, histories: list[ObservationStack]) -> torch.Tensor:
+        """z¹_t of each history [R, D1] (Algorithm 1 line 1)."""
         if self.goals_z1 is None:
-            raise RuntimeError("call reset_batch(goals, seeds) before planning")
-        z1 = torch.cat([self.model.encode(history.batch(self.device)) for history in histories])  # [R, D1], per row
-        token, score_fn = self.batch_scorer(z1, rows)
-        weight = self.cfg.objective.proposal_weight if self.uses_proposal and token is not None else 0.0
+            raise RuntimeError("call reset(goal, seed) or reset_batch(goals, seeds) before planning")
+        return encode_rows(self.model, histories, self.device)
 
-        def score(actions: torch.Tensor) -> torch.Tensor:  # [R, N, H, A] -> [R, N], as one batch of R*N rows
+    def candidate_score(self, targets: PlanTargets) -> CandidateScore:
+        """`plan_score` of candidates [R, N, H, A] toward each row's targets -> [R, N], as one batch of R*N rows."""
+        weight = self.cfg.objective.proposal_weight if self.uses_proposal and targets.token is not None else 0.0
+
+        def score(actions: torch.Tensor) -> torch.Tensor:
             r, n = actions.shape[:2]
-            token_n = token.repeat_interleave(n, 0) if token is not None else None
             flat = actions.reshape(r * n, *actions.shape[2:])
-            return self.rollout_score(z1.repeat_interleave(n, 0), token_n, flat, score_fn, weight).view(r, n)
+            return plan_score(self.model, targets.per_candidate(n), flat, self.cfg.objective, weight).view(r, n)
 
-        return z1, token, score
+        return score
 
-    def per_goal(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
-        """`fn` of each episode's goal embedding on its own (`per_row`), as `reset` computes it: [B, ...]."""
-        return per_row(fn, self.goals_z1)
+    @torch.inference_mode()
+    def scorer(self, histories: list[ObservationStack], rows: list[int] | None = None) -> CandidateScore:
+        """The function CEM maximises from these histories; the energy-landscape probe scores its candidates with it."""
+        return self.candidate_score(self.targets(self.encode(histories), rows))
 
-    def batch_scorer(self, z1: torch.Tensor, rows: list[int]) -> tuple[torch.Tensor | None, RolloutScore]:
-        """`scorer` for the live rows: (tokens [R, Dc] | None, the score of rollouts [R*N, H, D1], row-major)."""
-        raise NotImplementedError
+    def proposal_start(self, targets: PlanTargets) -> torch.Tensor | None:
+        """Each row's action proposal rolled out in the model [R, H, A], where CEM starts from it."""
+        if not (self.uses_proposal and targets.token is not None and self.cfg.cem.proposal_start):
+            return None
+        horizon = self.cfg.cem.horizon
+        return per_row(lambda z, c: self.model.proposal_rollout(z, c, horizon), targets.z1, targets.token)
 
-    def scorer(self, z1: torch.Tensor) -> tuple[torch.Tensor | None, RolloutScore]:
-        """Return (conditioning token for level 1 [1, D] | None, the score of a rollout)."""
-        raise NotImplementedError
+    @torch.inference_mode()
+    def step(self, history: ObservationStack) -> Step:
+        """Algorithm 1 for one episode: its targets, CEM over level-1 sequences, the best one's first action."""
+        targets = self.targets(self.encode([history]))
+        score, start = self.candidate_score(targets), self.proposal_start(targets)
+        best = self.cem.plan(lambda actions: score(actions[None])[0], None if start is None else start[0])
+        return Step(best[0].cpu().numpy().astype(np.float32), targets.subgoal)
 
-    def objective(self, latents: torch.Tensor, goal: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return planning_objective(latents, goal, actions, self.cfg.objective)
+    def act(self, history: ObservationStack) -> np.ndarray:
+        return self.step(history).action
+
+    @torch.inference_mode()
+    def step_batch(self, histories: list[ObservationStack], rows: list[int]) -> Step:
+        """`step` for each live episode `rows` (indices into the batch), from its history: actions [R, A]."""
+        targets = self.targets(self.encode(histories), rows)
+        best = self.batch_cem.plan(self.candidate_score(targets), rows, self.proposal_start(targets))
+        return Step(best[:, 0].cpu().numpy().astype(np.float32), targets.subgoal)
+
+    def act_batch(self, histories: list[ObservationStack], rows: list[int]) -> np.ndarray:
+        return self.step_batch(histories, rows).action

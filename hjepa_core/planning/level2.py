@@ -7,15 +7,10 @@ state of the best rollout, z²_{t+K}: a state the model predicts it can reach on
 
 Each candidate is H macro-actions (`level2_plan.cem.horizon`), and each macro-action is proposed as one
 primitive action held for K env steps, clipped to the action box and norm bound as level 1's are. Its chunk
-of K actions is encoded by the action encoder (u = E(a, ..., a)) and rolled out by g² from z²_t = f²(z¹_t):
-
-    J² = -w_final d(ẑ²_{t+HK}, z²_g) - w_path sum_j gamma^(j-1) d(ẑ²_{t+jK}, z²_g)
-
-(`final_weight`, `path_weight`) with d the objective's latent distance and z²_g the goal lifted through the target lifts (how training
-embeds goals). Holding one action per macro-action keeps every candidate a motion the robot can make and
-the data's chunks resemble; sampling the latent u directly would reach macro-actions no chunk encodes,
-which the predictor has never seen and CEM would exploit. Measured against Eq. 7's predicted sub-goal in
-docs/results.md, "Planning in the world model".
+of K actions is encoded by the action encoder (u = E(a, ..., a)), rolled out by g² from z²_t = f²(z¹_t) and
+scored by J² (`hjepa_core.planning.objective.level2_score`). Holding one action per macro-action keeps
+every candidate a motion the robot can make and the data's chunks resemble; sampling the latent u directly would reach macro-actions no chunk encodes,
+which the predictor has never seen and CEM would exploit.
 
 Level 2 replans at every step, from the previous step's final sampling mean (unshifted: one env step is a
 fraction of a macro-action).
@@ -28,7 +23,7 @@ import torch
 from hjepa_core.configs.planner import Level2PlanConfig, ObjectiveConfig
 from hjepa_core.planning.cem import CEM, BatchCEM
 from hjepa_core.planning.latent import per_row
-from hjepa_core.planning.objective import discounted_distance, latent_distance
+from hjepa_core.planning.objective import level2_score
 
 
 class Level2Planner:
@@ -58,9 +53,7 @@ class Level2Planner:
         toward goal2 [1, D2] (or one per candidate, [N, D2]) -> [N] (lower is better). The energy-landscape probe scores with it too."""
         macro = self.model.encode_macro_actions(chunks)
         rollout = self.model.macro_rollout(z2.expand(chunks.shape[0], -1), macro)
-        final = latent_distance(rollout[:, -1], goal2, self.objective.distance)
-        path = discounted_distance(rollout, goal2, self.objective) if self.cfg.path_weight else 0.0
-        return self.cfg.final_weight * final + self.cfg.path_weight * path
+        return -level2_score(rollout, goal2, self.cfg, self.objective)
 
     def held(self, actions: torch.Tensor) -> torch.Tensor:
         """Macro-actions as held primitive actions [N, H, A] -> their chunks [N, H, K, A]."""

@@ -35,7 +35,7 @@ import torch
 from torch import Tensor
 
 from hjepa_core.configs.train import TrainConfig
-from hjepa_core.losses import covariance_loss, inverse_dynamics_loss, prediction_loss, total_loss, variance_loss
+from hjepa_core.training.losses import covariance_loss, inverse_dynamics_loss, prediction_loss, total_loss, variance_loss
 from hjepa_core.models.hjepa import HJEPA
 
 GOAL_PREFIX = "goal_"

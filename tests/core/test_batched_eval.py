@@ -156,7 +156,7 @@ def test_batched_is_the_default_and_leaves_stored_specs_unchanged():
 
 @pytest.mark.parametrize("name", ["flat", "hierarchical", "hierarchical-plan"])
 def test_the_probe_scores_a_batch_of_states_as_each_state_alone(name):
-    """The energy-landscape probe scores all its states in one batch (`batch_prepare`, `level2_subgoals`):
+    """The energy-landscape probe scores all its states in one batch (`scorer`, `level2_subgoals`):
     each state's energies and level-2 sub-goal are the ones the planner gives that state alone."""
     from hjepa_core.evaluation.probe import direction_candidates, level2_subgoals
     from hjepa_core.planning import ObservationStack
@@ -169,12 +169,12 @@ def test_the_probe_scores_a_batch_of_states_as_each_state_alone(name):
     alone_energy, alone_subgoal = [], []
     for goal, history, seed in zip(goals, histories, SEEDS):
         planner.reset(goal, seed)
-        alone_energy.append(planner.sequence_scorer(history)(candidates))
+        alone_energy.append(planner.scorer([history])(candidates[None])[0])
         z1 = planner.model.encode(history.batch())
         alone_subgoal.append(planner.subgoals(z1)[0] if name != "flat" else None)
     rows = [0, 1, 2]
     planner.reset_batch(goals, SEEDS)
-    energy = planner.batch_prepare(histories, rows)[2](candidates.expand(3, *candidates.shape))
+    energy = planner.scorer(histories, rows)(candidates.expand(3, *candidates.shape))
     assert torch.equal(energy, torch.stack(alone_energy))
     assert len({float(e.max()) for e in energy}) == 3  # each state has its own energy
     if name != "flat":

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from hjepa_core.losses import covariance_loss, prediction_loss, total_loss, variance_loss
+from hjepa_core.training.losses import covariance_loss, prediction_loss, total_loss, variance_loss
 
 
 def embeddings(n: int = 64, d: int = 12, seed: int = 0, scale: float = 1.0) -> torch.Tensor:

@@ -22,6 +22,7 @@ from hjepa_core.planning import (
     make_planner,
     planning_objective,
 )
+from hjepa_core.planning.objective import PlanTargets, plan_score, upper_view
 from tests.core.planning_double import KinematicDouble, MacroDouble
 
 
@@ -72,9 +73,9 @@ def test_hierarchical_planner_passes_the_level2_subgoal_into_level1():
     planner.reset(_goal_stack(env, model.frame_stack), seed=0)
     buffer = FrameBuffer(model.frame_stack)
     buffer.reset(obs)
-    planner.act(buffer.stack())
+    step = planner.step(buffer.stack())
     proposed = model.calls["proposed"][-1]
-    assert torch.equal(planner.last_subgoal, proposed)
+    assert torch.equal(step.subgoal, proposed)  # returned with the action, for the episode log
     tokens = model.calls["rollout_subgoal"]
     assert len(tokens) == planner.cfg.cem.iterations
     for token in tokens:  # every CEM iteration's rollouts were conditioned on that very sub-goal
@@ -89,17 +90,40 @@ def test_hierarchical_planner_passes_the_level2_subgoal_into_level1():
 
 def test_hierarchical_scoring_compares_the_lifted_rollout_with_the_subgoal_at_t_plus_k():
     model = KinematicDouble(REACH, levels=2, stride=4)
-    planner = HierarchicalPlanner(PlannerConfig(kind="hierarchical"), model)
     latents = torch.randn(5, 8, 3)
-    view = planner.lifted_rollout(latents)
+    view = upper_view(model, latents, "stride")
     assert torch.allclose(view, model.lift(latents[:, 3:4], 2))  # step t+4 of an 8-step rollout
-    horizon_cfg = PlannerConfig(kind="hierarchical", objective={"subgoal_score": "horizon"})
-    assert HierarchicalPlanner(horizon_cfg, model).lifted_rollout(latents).shape == (5, 8, 3)
+    assert upper_view(model, latents, "horizon").shape == (5, 8, 3)
     three = KinematicDouble(REACH, levels=3, stride=2)  # strides (2, 4): due at steps t+2 and t+4
-    planner3 = HierarchicalPlanner(PlannerConfig(kind="hierarchical"), three)
-    view3 = planner3.lifted_rollout(latents)
+    view3 = upper_view(three, latents, "stride")
     assert view3.shape == (5, 1, 6)
     assert torch.allclose(view3[..., 3:], three.lift(latents[:, 3:4], 3))
+
+
+def test_plan_score_is_eq14_toward_the_subgoal_plus_the_final_goal_and_proposal_terms():
+    """J in one function: Eq. 14 on the lifted rollout toward s², the final-goal term, the proposal prior; the
+    flat targets (no sub-goals) score Eq. 14 toward the final goal alone."""
+    from tests.core.planning_double import ProposalDouble
+
+    model = ProposalDouble(REACH, levels=2, stride=4)
+    cfg = ObjectiveConfig(final_goal_weight=0.5, discount=0.9)
+    z1, goal, subgoal = torch.randn(1, 3), torch.randn(1, 3), torch.randn(1, 3)
+    targets = PlanTargets(z1=z1, token=subgoal, goal=goal, subgoals=(subgoal,)).per_candidate(6)
+    actions = torch.rand(6, 8, 4) * 2 - 1
+    latents = model.rollout(targets.z1, actions, targets.token)
+    gamma = 0.9 ** torch.arange(8.0)
+    to_subgoal = (model.lift(latents[:, 3], 2, target=True) - subgoal).abs().mean(-1)  # due at t+K = t+4
+    to_goal = ((latents - goal).abs().mean(-1) * gamma).sum(-1)
+    penalty = cfg.action_penalty * actions.pow(2).sum((1, 2))
+    states = torch.cat([targets.z1[:, None], latents[:, :-1]], 1)
+    prior = (actions - model.propose_action(states, targets.token[:, None])).pow(2).sum((1, 2))
+    assert torch.allclose(plan_score(model, targets, actions, cfg), -to_subgoal - penalty - 0.5 * to_goal)
+    assert torch.allclose(plan_score(model, targets, actions, cfg, proposal_weight=2.0),
+                          -to_subgoal - penalty - 0.5 * to_goal - 2.0 * prior)
+    flat = PlanTargets(z1=z1, token=goal, goal=goal).per_candidate(6)
+    flat_latents = model.rollout(flat.z1, actions, flat.token)
+    assert torch.allclose(plan_score(model, flat, actions, cfg), planning_objective(flat_latents, goal, actions, cfg))
+    assert flat.subgoal is None and torch.equal(targets.subgoal, subgoal.expand(6, -1))
 
 
 def test_three_level_planner_uses_both_upper_levels_and_reaches():
@@ -119,7 +143,7 @@ def test_flat_planner_conditions_level1_on_the_final_goal_lifted_by_the_target_l
     flat.reset(_goal_stack(env, model.frame_stack), seed=0)
     assert model.calls["lift_target"] == [True]
     flat.act(ObservationStack.repeat(env.goal_observation(), model.frame_stack))
-    token = model.lift(flat.goal_z1, 2)
+    token = model.lift(flat.goals_z1, 2)
     assert model.calls["rollout_subgoal"] and all(torch.equal(t, token.expand_as(t)) for t in model.calls["rollout_subgoal"])
 
 
@@ -182,7 +206,7 @@ def test_bad_planner_model_combinations_name_the_field():
 
 
 def model_token_is_goal(model, planner):
-    return all(torch.equal(t, planner.goal_z1.expand_as(t)) for t in model.calls["rollout_subgoal"])
+    return all(torch.equal(t, planner.goals_z1.expand_as(t)) for t in model.calls["rollout_subgoal"])
 
 
 def test_analytical_kinematics_match_the_simulator_exactly():
@@ -254,7 +278,7 @@ def test_a_heavy_proposal_weight_makes_cem_follow_the_proposal():
     """Score = energy - lambda_pi * ||a - pi||^2: with lambda_pi large the plan is the proposal's +-x move,
     whatever the energy prefers; with 0 and no proposal start, CEM plans by the energy alone."""
     planner, model, history = _proposal_planner(weight=100.0)
-    sign = float(torch.sign(planner.token[0, 0]))
+    sign = float(torch.sign(planner.goal_tokens[0, 0]))
     action = planner.act(history)
     proposal = np.array([sign, 0.0, 0.0])
     alone, _, _ = _proposal_planner(weight=0.0, start=False)
@@ -266,11 +290,11 @@ def test_a_heavy_proposal_weight_makes_cem_follow_the_proposal():
 
 def test_the_proposal_prior_is_evaluated_at_each_candidates_predicted_states():
     planner, model, history = _proposal_planner(weight=1.0)
-    score = planner.sequence_scorer(history)
+    score = planner.scorer([history])
     actions = torch.zeros(5, planner.cfg.cem.horizon, 4)
     actions[:, :, 1] = 1.0  # full speed along +y
     model.calls["proposal_states"] = []
-    score(actions)
+    score(actions[None])
     (states,) = model.calls["proposal_states"]
     z1 = model.encode(history.batch())
     expected = torch.cat([z1.expand(5, -1)[:, None], model.rollout(z1.expand(5, -1), actions, None)[:, :-1]], 1)
@@ -291,7 +315,7 @@ def test_the_proposal_planner_acts_the_proposal_toward_the_final_goal_without_pl
     model.calls["proposal_states"], model.calls["proposal_tokens"] = [], []
     model.calls["rollout_subgoal"] = []
     action = planner.act(history)
-    goal_token = model.lift(planner.goal_z1, 2, target=True)
+    goal_token = model.lift(planner.goals_z1, 2, target=True)
     sign = float(torch.sign(goal_token[0, 0]))
     assert np.array_equal(action, np.array([sign, 0.0, 0.0, 0.0], dtype=np.float32))
     (states,), (token,) = model.calls["proposal_states"], model.calls["proposal_tokens"]
