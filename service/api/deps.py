@@ -9,7 +9,7 @@ id: the row, or a 404 naming it. Routes run no SQL of their own: they call the q
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Annotated, TypeVar
 
 from fastapi import Depends, Path, Query, Request, Security
@@ -64,6 +64,7 @@ def get_session(request: Request, db: Annotated[Database, Depends(get_db)]) -> I
 NOT_FOUND_NAMES: dict[type, str] = {Run: "run", Sweep: "sweep", Job: "job", Artifact: "artifact", Fit: "fit",
                                     User: "user", ApiToken: "token"}
 Row = TypeVar("Row")
+Outcome = TypeVar("Outcome")
 
 
 def get_or_404(session: Session, table: type[Row], ident: int) -> Row:
@@ -72,6 +73,19 @@ def get_or_404(session: Session, table: type[Row], ident: int) -> Row:
     if row is None:
         raise NotFound(NOT_FOUND_NAMES[table], ident)
     return row
+
+
+def change_owned(db: Database, user: User, table: type[Row], ident: int, change: Callable[[Session, Row], Outcome]) -> Outcome:
+    """`change(session, row)` of the caller's own row (else a 404 or 403 naming it), in one transaction that
+    `db.transact` repeats if PostgreSQL aborts it as a deadlock victim: cancel and retry change shared jobs that
+    other members' submissions lock too."""
+
+    def transaction(session: Session) -> Outcome:
+        row = get_or_404(session, table, ident)
+        auth.require_owner(user, row.owner_id, f"this {NOT_FOUND_NAMES[table]}")
+        return change(session, row)
+
+    return db.transact(transaction)
 
 
 BEARER = HTTPBearer(auto_error=False, description="a member's API token (`hjepa token create`)")

@@ -6,9 +6,9 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
 
-from service import auth, control, reads
-from service.api.deps import (CurrentUser, DatabaseDep, IdPath, Limit, Offset, OptionalId, SessionDep, get_or_404,
-                              wake_services)
+from service import control, reads
+from service.api.deps import (CurrentUser, DatabaseDep, IdPath, Limit, Offset, OptionalId, SessionDep, change_owned,
+                              get_or_404, wake_services)
 from service.api.limits import CheckedBodyRoute
 from service.api.schemas import MetricOut, Outcome, Page, RunDetail, RunOut
 from service.tables import Metric, Run
@@ -56,24 +56,13 @@ def run_metrics(run_id: IdPath, _: CurrentUser, session: SessionDep,
     return reads.metric_values(session, get_or_404(session, Run, run_id).id, key)
 
 
-# Both change shared jobs: `db.transact` repeats the transaction if it is a deadlock victim.
 @router.post("/runs/{run_id}/cancel", response_model=Outcome)
 def cancel_run(run_id: IdPath, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
-    def cancel(session) -> control.Outcome:
-        run = get_or_404(session, Run, run_id)
-        auth.require_owner(user, run.owner_id, "this run")
-        return control.cancel_run(session, run)
-
-    return db.transact(cancel)
+    return change_owned(db, user, Run, run_id, control.cancel_run)
 
 
 @router.post("/runs/{run_id}/retry", response_model=Outcome)
 def retry_run(run_id: IdPath, request: Request, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
-    def retry(session) -> control.Outcome:
-        run = get_or_404(session, Run, run_id)
-        auth.require_owner(user, run.owner_id, "this run")
-        return control.retry_failed(session, [run.id])
-
-    outcome = db.transact(retry)
+    outcome = change_owned(db, user, Run, run_id, lambda session, run: control.retry_failed(session, [run.id]))
     wake_services(request)
     return outcome

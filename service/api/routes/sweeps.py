@@ -10,9 +10,9 @@ from fastapi.concurrency import run_in_threadpool
 
 from hjepa_core.configs.documents import parse_document
 from hjepa_core.configs.sweep import SweepSpec
-from service import auth, control, reads
-from service.api.deps import (CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep, get_or_404,
-                              wake_services)
+from service import control, reads
+from service.api.deps import (CurrentUser, DatabaseDep, IdPath, Limit, Offset, SessionDep, SettingsDep,
+                              change_owned, get_or_404, wake_services)
 from service.api.errors import UnsupportedMediaType
 from service.api.limits import CheckedBodyRoute
 from service.api.schemas import Outcome, Page, SweepCreated, SweepDetail, SweepOut
@@ -108,27 +108,15 @@ def get_sweep(sweep_id: IdPath, _: CurrentUser, session: SessionDep) -> dict[str
     return reads.sweep_detail(session, get_or_404(session, Sweep, sweep_id))
 
 
-# Cancel and retry change shared jobs that other members' submissions lock too: each runs in
-# `db.transact`, which repeats the whole transaction if PostgreSQL aborts it as a deadlock victim.
 @router.post("/sweeps/{sweep_id}/cancel", response_model=Outcome)
 def cancel_sweep(sweep_id: IdPath, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     """Cancel every unfinished run; work that another member's live run needs keeps going."""
-    def cancel(session) -> control.Outcome:
-        sweep = get_or_404(session, Sweep, sweep_id)
-        auth.require_owner(user, sweep.owner_id, "this sweep")
-        return control.cancel_sweep(session, sweep)
-
-    return db.transact(cancel)
+    return change_owned(db, user, Sweep, sweep_id, control.cancel_sweep)
 
 
 @router.post("/sweeps/{sweep_id}/retry-failed", response_model=Outcome)
 def retry_failed(sweep_id: IdPath, request: Request, user: CurrentUser, db: DatabaseDep) -> control.Outcome:
     """Re-queue only the failed runs (their failed jobs and what waited on them)."""
-    def retry(session) -> control.Outcome:
-        sweep = get_or_404(session, Sweep, sweep_id)
-        auth.require_owner(user, sweep.owner_id, "this sweep")
-        return control.retry_sweep(session, sweep)
-
-    outcome = db.transact(retry)
+    outcome = change_owned(db, user, Sweep, sweep_id, control.retry_sweep)
     wake_services(request)
     return outcome
