@@ -2,7 +2,9 @@
 
 State observations take pixels out of the question, so this checks the rest of the learner: the
 per-frame latent without velocity (`ModelConfig.proprio_velocity`), the losses, and the planners'
-energy. Before the latent compared like with like it planned to 10 % here (docs/results.md#motion-in-the-latent).
+energy. The planners run plain CEM (no action proposal), so a cloned policy cannot carry the result: at this
+small recipe the proposal alone is weaker than the planners, and as CEM's prior it holds the hierarchical
+planner back (docs/results.md#learning-test-plain-cem). Before the latent compared like with like it planned to 10 % here (docs/results.md#motion-in-the-latent).
 Slow: it collects, trains and evaluates a model."""
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ def test_the_state_mode_reach_recipe_plans_to_the_target(tmp_path):
     checkpoint = train(spec, tmp_path / "data", tmp_path / "run")
     for kind in ("flat", "hierarchical"):
         result = evaluate(
-            EvalSpec(env=REACH, planner=PlannerConfig(kind=kind, device="cpu"),
+            EvalSpec(env=REACH, planner=PlannerConfig(kind=kind, device="cpu", use_proposal=False),
                      evaluation=EvalConfig(episodes=20, media_episodes=0, prediction_windows=0)),
             checkpoint,
         )
