@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "no action proposal (planner.use_proposal: false)")
     parser.add_argument("--final-goal-weight", type=float, metavar="W",
                         help=field_help(ObjectiveConfig, "final_goal_weight", "planner.objective.final_goal_weight"))
+    parser.add_argument("--subgoal-score", choices=["stride", "horizon"],
+                        help=field_help(ObjectiveConfig, "subgoal_score", "planner.objective.subgoal_score"))
     parser.add_argument("--task", choices=list(TaskName.__args__), help="default: the checkpoint's task")
     parser.add_argument("--obs-mode", choices=["pixels", "state"], help="default: the checkpoint's, else state")
     parser.add_argument("--image-size", type=int, help="default: the checkpoint's (pixels mode)")
@@ -92,8 +94,9 @@ def spec_from_args(args: argparse.Namespace, model: Any | None) -> EvalSpec:
         planner["level2"] = args.level2
     if args.plain:
         planner["use_proposal"] = False
-    if args.final_goal_weight is not None:
-        planner["objective"] = {**planner.get("objective", {}), "final_goal_weight": args.final_goal_weight}
+    for flag in ("final_goal_weight", "subgoal_score"):
+        if getattr(args, flag) is not None:
+            planner["objective"] = {**planner.get("objective", {}), flag: getattr(args, flag)}
     if planner["kind"] in LEARNED_KINDS and model is None:
         raise ValueError(f"planner.kind={planner['kind']!r} plans with a world model: give --checkpoint")
     evaluation = dict(data.get("evaluation", {}))

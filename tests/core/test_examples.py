@@ -44,3 +44,22 @@ def test_the_cpu_recipe_is_what_collect_does_with_no_flags():
             parser.parse_args(["--task", "push", "--policy-mix", bad])
     with pytest.raises(ValueError, match="policy_mix.fractions"):  # an unknown policy, or shares that do not sum to 1
         spec_from_args(parser.parse_args(["--task", "push", "--policy-mix", "scripted=0.5"]))
+
+
+def test_evaluate_flags_set_the_planners_objective():
+    """`hjepa evaluate --plain --final-goal-weight W --subgoal-score S`: the Wall recipe's planner from flags."""
+    from hjepa_core.cli.evaluate import add_arguments, spec_from_args
+    from hjepa_core.configs.model import ModelConfig
+    from hjepa_core.models import HJEPA
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    model = HJEPA(ModelConfig(preset="nano", obs_mode="state", state_dim=17))
+    args = parser.parse_args(["--task", "wall", "--plain", "--final-goal-weight", "0", "--subgoal-score", "horizon"])
+    planner = spec_from_args(args, model).planner
+    assert (planner.kind, planner.use_proposal) == ("hierarchical", False)
+    assert (planner.objective.final_goal_weight, planner.objective.subgoal_score) == (0.0, "horizon")
+    default = spec_from_args(parser.parse_args(["--task", "wall"]), model).planner
+    assert (default.use_proposal, default.objective.final_goal_weight, default.objective.subgoal_score) == (True, 1.0, "stride")
+    with pytest.raises(SystemExit):  # argparse names the flag and its choices on stderr
+        parser.parse_args(["--task", "wall", "--subgoal-score", "sometimes"])
