@@ -269,15 +269,13 @@ class ServiceRound(NamedTuple):
 def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, Any]], data_dir: Path) -> ServiceRound:
     """Start the embedded service, run the warm-up sweeps through it, then submit `specs` over HTTP
     and time them (see ServiceRound)."""
-    import sqlalchemy as sa
-
     from service.api.main import create_app
     from service.client import Client
     from service.db import Database, upgrade
     from service.embedded import member_token, serve_in_thread
-    from service.tables import Job
     from service.jobs.scheduler import Scheduler
     from service.settings import Settings
+    from service.sweep_progress import job_statuses
 
     settings = Settings(data_dir=data_dir)
     upgrade(settings.database_url)
@@ -294,9 +292,7 @@ def through_service(specs: list[dict[str, Any]], warm_up_specs: list[dict[str, A
             raise RuntimeError(f"the timed sweeps reused {reused} jobs already done in {data_dir}: the round "
                                "would time less work than plain Ray's (use a fresh --data-dir)")
         driver_cpu, by_thread, worker_cpu = _cpu_since(cpu), thread_cpu_since(threads), process_cpu_since(workers)
-        with db.read() as session:
-            jobs = sa.select(Job.status, sa.func.count()).where(Job.id.in_(_job_ids(sweep_ids))).group_by(Job.status)
-            statuses = {str(k): v for k, v in session.execute(jobs).all()}
+        statuses = job_statuses(db, sweep_ids)
         if set(statuses) != {"succeeded"}:
             raise RuntimeError(f"benchmark jobs did not all succeed: {statuses}")
         return ServiceRound(elapsed, statuses, driver_cpu, by_thread, worker_cpu)
@@ -318,14 +314,6 @@ def submit_and_wait(client: Any, db: Any, specs: list[dict[str, Any]]) -> tuple[
             raise TimeoutError(f"the benchmark sweeps did not finish in {TIMEOUT_S:.0f} s")
         time.sleep(POLL_S)
     return sweep_ids, sum(c["jobs_reused"] for c in created)
-
-
-def _job_ids(sweep_ids: list[int]) -> Any:
-    import sqlalchemy as sa
-
-    from service.tables import Run, RunJob
-
-    return sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(sweep_ids))
 
 
 # Where the service process's CPU goes, by thread name (prefix match, first wins); "ray_driver" is

@@ -14,9 +14,14 @@ from service.jobs.states import JOB_ACTIVE, JOB_FAILED, RUN_LIVE, JobStatus
 from service.tables import Job, Run, RunJob
 
 
+def _needed_jobs(sweep_ids: Sequence[int]) -> Any:
+    """The ids of the distinct jobs the sweeps' runs need (a subquery)."""
+    return sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(list(sweep_ids)))
+
+
 def stage_progress(db: Database, sweep_ids: Sequence[int]) -> dict[str, dict[str, int]]:
     """Per stage: distinct jobs the sweeps need, how many are done, running and failed."""
-    needed = sa.select(RunJob.job_id).join(Run, Run.id == RunJob.run_id).where(Run.sweep_id.in_(list(sweep_ids)))
+    needed = _needed_jobs(sweep_ids)
     counts: dict[str, dict[str, int]] = defaultdict(lambda: {"total": 0, "done": 0, "running": 0, "failed": 0})
     with db.read() as session:
         for stage, status, n in session.execute(sa.select(Job.stage, Job.status, sa.func.count())
@@ -27,6 +32,13 @@ def stage_progress(db: Database, sweep_ids: Sequence[int]) -> dict[str, dict[str
             entry["running"] += n if status in JOB_ACTIVE else 0
             entry["failed"] += n if status in JOB_FAILED or status == JobStatus.cancelled else 0
     return counts
+
+
+def job_statuses(db: Database, sweep_ids: Sequence[int]) -> dict[str, int]:
+    """How many of the distinct jobs the sweeps need are in each status."""
+    query = (sa.select(Job.status, sa.func.count()).where(Job.id.in_(_needed_jobs(sweep_ids))).group_by(Job.status))
+    with db.read() as session:
+        return {str(status): n for status, n in session.execute(query).all()}
 
 
 @functools.cache

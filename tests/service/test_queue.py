@@ -271,3 +271,7 @@ def test_runs_live_counts_only_the_given_sweeps_until_their_runs_are_final(db):
                 queue.complete(job.id, {})
     assert runs_live(db, [first.sweep_id]) == 0  # the shared collect, both trainings, both evaluations
     assert runs_live(db, [other.sweep_id]) == 1 and runs_live(db, []) == 0
+    from service.sweep_progress import job_statuses
+
+    assert job_statuses(db, [first.sweep_id]) == {"succeeded": 5}  # one collect shared by both runs: distinct jobs
+    assert job_statuses(db, [other.sweep_id]) == {"leased": 1, "blocked": 2}  # its collect, and what waits on it
