@@ -206,7 +206,10 @@ teardown() {
 }
 
 # Two runs on one machine would share the project name and the ports: one at a time.
-exec 9>/tmp/hjepa-compose-test.lock
+# flock needs only read access, so any user can wait on a lock another user made.
+LOCK=/tmp/hjepa-compose-test.lock
+[ -e "$LOCK" ] || : >"$LOCK"
+exec 9<"$LOCK"
 flock -n 9 || { echo "another compose test runs on this machine: waiting for it"; flock 9; }
 trap teardown EXIT
 

@@ -2,7 +2,10 @@
 integration tests) must describe the same services, commands, environment and ports."""
 
 import copy
+import os
+import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -217,3 +220,26 @@ def test_the_test_builds_hand_pip_the_ca_bundle_as_a_secret_only(on_the_host):
     assert "--mount=type=secret,id=pip-ca" in dockerfile  # mounted for the RUN steps that need it
     copied = [line for line in dockerfile.splitlines() if line.split(" ", 1)[0] in ("COPY", "ADD")]
     assert copied and not [line for line in copied if "ca" in line.split() or "cert" in line.lower()]
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0 or not shutil.which("setpriv"),
+                    reason="runs the script as an unprivileged user, which needs root and setpriv")
+def test_the_compose_test_says_loudly_that_it_did_not_run_for_a_user_without_docker():
+    """Another user, without root or Docker access, gets the NOT RUN banner (a failure under CI), not a
+    permission error on the machine-wide lock that root's runs leave behind."""
+    work = Path(tempfile.mkdtemp(dir="/tmp"))
+    try:
+        (work / "scripts").mkdir()
+        shutil.copy(ROOT / "scripts" / "compose-test.sh", work / "scripts")
+        for path in (work, work / "scripts", work / "scripts" / "compose-test.sh"):
+            path.chmod(0o777)
+        user = ["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups", "env", "-i", "PATH=/usr/bin:/bin",
+                "HOME=/tmp"]
+        for ci, code in ((False, 0), (True, 1)):
+            run = subprocess.run([*user, *(["CI=true"] if ci else []), "bash", "scripts/compose-test.sh"], cwd=work,
+                                 capture_output=True, text=True, timeout=120)
+            assert run.returncode == code, run.stderr
+            assert "COMPOSE TEST NOT RUN: not root, and no access to a Docker engine" in run.stderr
+            assert "Permission denied" not in run.stderr
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
