@@ -21,7 +21,7 @@ TABLE_HEIGHT_M = 0.0  # the table top is the world's z = 0 plane
 SEPARATION_FRACTION = 0.5  # min_separation_m must stay below this share of the sampling region
 
 
-TaskName = Literal["reach", "push", "wall"]
+TaskName = Literal["reach", "push", "wall", "doors"]
 
 
 class EnvConfig(StrictModel):

@@ -1,7 +1,7 @@
-"""MuJoCo tabletop tasks, Reach and Push (paper §VII-A) and Wall (Reach behind a wall with a door), with the
-Gymnasium API.
+"""MuJoCo tabletop tasks, Reach and Push (paper §VII-A), Wall (Reach behind a wall with a door) and Doors (behind
+a wall with two doors), with the Gymnasium API.
 
-Importing this package registers `hjepa/Reach-v0`, `hjepa/Push-v0` and `hjepa/Wall-v0`; keyword arguments of
+Importing this package registers `hjepa/Reach-v0`, `hjepa/Push-v0`, `hjepa/Wall-v0` and `hjepa/Doors-v0`; keyword arguments of
 `gymnasium.make` are EnvConfig fields (`gymnasium.make("hjepa/Push-v0", obs_mode="pixels")`).
 Rendering is headless: `MUJOCO_GL` defaults to `egl` (set it before this import to choose
 another backend). Layouts and action semantics: tabletop.py.
@@ -17,6 +17,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym  # noqa: E402
 
 from hjepa_core.configs.env import EnvConfig  # noqa: E402
+from hjepa_core.envs.doors import DoorsEnv
 from hjepa_core.envs.push import PushEnv
 from hjepa_core.envs.reach import ReachEnv
 from hjepa_core.envs.wall import WallEnv
@@ -29,8 +30,8 @@ from hjepa_core.envs.tabletop import (
     TabletopEnv,
 )
 
-ENV_CLASSES: dict[str, type[TabletopEnv]] = {"reach": ReachEnv, "push": PushEnv, "wall": WallEnv}
-GYM_IDS = {"reach": "hjepa/Reach-v0", "push": "hjepa/Push-v0", "wall": "hjepa/Wall-v0"}
+ENV_CLASSES: dict[str, type[TabletopEnv]] = {"reach": ReachEnv, "push": PushEnv, "wall": WallEnv, "doors": DoorsEnv}
+GYM_IDS = {"reach": "hjepa/Reach-v0", "push": "hjepa/Push-v0", "wall": "hjepa/Wall-v0", "doors": "hjepa/Doors-v0"}
 
 
 def make_env(cfg: EnvConfig, render_mode: str | None = None) -> TabletopEnv:
@@ -48,6 +49,7 @@ for _task, _id in GYM_IDS.items():
 
 __all__ = [
     "ACTION_DIM",
+    "DoorsEnv",
     "ENV_CLASSES",
     "GYM_IDS",
     "PROPRIO_DIM",

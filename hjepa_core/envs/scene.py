@@ -1,5 +1,6 @@
 """The tabletop scene in MJCF: table, Cartesian end-effector with a two-finger gripper, a
-target (Reach, Wall) or goal zone and a free block (Push), the wall with its door (Wall), one fixed camera.
+target (Reach, Wall, Doors) or goal zone and a free block (Push), the wall with its doors (Wall, Doors), one fixed
+camera.
 
 The end-effector is kinematic: mocap bodies that the env moves, so its motion is exactly
 the clipped commanded displacement (an analytical model needs no identification) and no load
@@ -14,7 +15,7 @@ from __future__ import annotations
 import mujoco
 
 from hjepa_core.configs.env import TABLE_HEIGHT_M, EnvConfig
-from hjepa_core.envs.wall_geometry import TALLER_THAN_WORKSPACE_M, WALL
+from hjepa_core.envs.wall_geometry import TALLER_THAN_WORKSPACE_M, WALLS
 
 CAMERA = "fixed"
 EE_BODY = "ee"
@@ -50,14 +51,15 @@ def _v(values) -> str:
 
 
 def wall_xml(cfg: EnvConfig) -> str:
-    """The wall task's wall (`hjepa_core.envs.wall.WALL`): one box either side of its door, drawn only:
+    """The task's wall (`hjepa_core.envs.wall_geometry.WALLS`): one box between each two doors, drawn only:
     the env itself stops the kinematic end-effector at the wall."""
+    wall = WALLS[cfg.task]
     top = cfg.workspace_high[2] + TALLER_THAN_WORKSPACE_M
     geoms = []
-    for i, (left, right) in enumerate(WALL.segments(cfg.workspace_low, cfg.workspace_high)):
+    for i, (left, right) in enumerate(wall.segments(cfg.workspace_low, cfg.workspace_high)):
         left, right = max(left, -TABLE_HALF_SIZE_M[0]), min(right, TABLE_HALF_SIZE_M[0])
-        centre = (0.5 * (left + right), WALL.y, TABLE_HEIGHT_M + 0.5 * top)
-        size = (0.5 * (right - left), WALL.half_thickness, 0.5 * top)
+        centre = (0.5 * (left + right), wall.y, TABLE_HEIGHT_M + 0.5 * top)
+        size = (0.5 * (right - left), wall.half_thickness, 0.5 * top)
         geoms.append(f'<geom name="wall{i}" type="box" pos="{_v(centre)}" size="{_v(size)}" '
                      f'rgba="{_v(WALL_RGBA)}" {_VISUAL_ONLY}/>')
     return "".join(geoms)
@@ -67,11 +69,11 @@ def build_scene_xml(cfg: EnvConfig) -> str:
     """The MJCF text of the scene for `cfg.task`; positions of mocap bodies are set by the env."""
     r, h, f = cfg.ee_radius_m, cfg.block_half_size_m, cfg.friction
     friction = f'friction="{f:.6g} {TORSIONAL_FRICTION} {ROLLING_FRICTION}"'
-    if cfg.task in ("reach", "wall"):
+    if cfg.task in ("reach", *WALLS):
         target = (
             f'<geom name="target" type="sphere" size="{REACH_TARGET_RADIUS_M}" rgba="0.1 0.8 0.2 1" {_VISUAL_ONLY}/>'
         )
-        block = wall_xml(cfg) if cfg.task == "wall" else ""
+        block = wall_xml(cfg) if cfg.task in WALLS else ""
     else:
         # The target body sits where the block centre should rest; the disc lies on the table.
         target = (

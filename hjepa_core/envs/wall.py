@@ -6,7 +6,7 @@ for every episode and drawn in the scene:
 - the wall stands across the whole table along y = 0, `WALL.half_thickness` (1.5 cm) either side
   (`hjepa_core.envs.wall_geometry.WALL`),
   taller than the workspace, so the end-effector can neither pass over nor around it;
-- its door is a gap `WALL.door_width` (12 cm) wide centred at x = `WALL.door_x` (0.15 m): the
+- its door is a gap `WALL.door_width` (12 cm) wide centred at x = `WALL.doors_x` (0.15 m): the
   end-effector sphere (radius `ee_radius_m`, 2 cm) passes where its centre is within 4 cm of x = 0.15;
 - the end-effector is kinematic, so the env stops it at the wall: each control step moves it axis
   by axis (x, then y, then z) and clamps the move at the wall's faces inflated by the sphere's radius
@@ -29,13 +29,13 @@ from __future__ import annotations
 import numpy as np
 
 from hjepa_core.envs.reach import ReachEnv
-from hjepa_core.envs.wall_geometry import WALL, move_axis_by_axis
+from hjepa_core.envs.wall_geometry import WALL, WallGeometry, move_axis_by_axis
 
 
 class WallEnv(ReachEnv):
     """The wall task (module docstring): Reach's target, distance and goal, behind a wall with one door."""
 
-    wall = WALL
+    wall: WallGeometry = WALL
 
     def _sample_episode(self, rng: np.random.Generator) -> None:
         cfg, wall = self.cfg, self.wall
@@ -48,11 +48,7 @@ class WallEnv(ReachEnv):
         self._place_target(target)
 
     def _obstacles(self) -> dict:
-        wall = self.wall
-        return {"wall": {"y_m": wall.y, "half_thickness_m": wall.half_thickness, "door_x_m": wall.door_x,
-                         "door_width_m": wall.door_width,
-                         "stops": "the end-effector moves along x, then y, then z, each stopped at the wall's faces "
-                                  "inflated by its radius; the door lets it through"}}
+        return {"wall": self.wall.obstacle()}
 
     def _constrain_move(self, old: list[float], new: list[float]) -> list[float]:
         return move_axis_by_axis(old, new, self.cfg.ee_radius_m, self.wall)

@@ -28,11 +28,12 @@ def wall_cost(
     ee: torch.Tensor, target: torch.Tensor, actions: torch.Tensor, cfg: ReachCostConfig, wall: dict
 ) -> torch.Tensor:
     """Reach's cost with the distance measured the way round the wall: from the wrong side of the wall, the
-    distance to the door's centre plus the door's distance to the target. The shaping a hand-tuned planner
-    needs here: the straight-line distance leads it into the wall."""
-    door = torch.stack([torch.full_like(ee[..., 0], wall["door_x_m"]), torch.full_like(ee[..., 0], wall["y_m"]), ee[..., 2]], -1)
+    distance to a door's centre plus the door's distance to the target, through the door that makes it
+    shortest. The shaping a hand-tuned planner needs here: the straight-line distance leads it into the wall."""
+    doors = torch.as_tensor(wall["doors_x_m"], dtype=ee.dtype, device=ee.device)  # [M]
+    door = torch.stack(torch.broadcast_tensors(doors, torch.full_like(doors, wall["y_m"]), ee[..., 2, None]), -1)  # [N, H, M, 3]
     across = (ee[..., 1] < wall["y_m"]) != (target[1] < wall["y_m"])
-    around = (ee - door).norm(dim=-1) + (door - target).norm(dim=-1)
+    around = ((ee[..., None, :] - door).norm(dim=-1) + (door - target).norm(dim=-1)).amin(-1)
     distance = torch.where(across, around, (ee - target).norm(dim=-1))  # [N, H]
     return cfg.distance_weight * distance.sum(-1) + cfg.terminal_weight * distance[:, -1] + cfg.action_weight * _effort(actions)
 

@@ -60,11 +60,19 @@ class TabletopModel:
         wall = self.wall
         face = wall["half_thickness_m"] + self.ee_radius
         lane = 0.5 * wall["door_width_m"] - self.ee_radius
+        doors = torch.tensor(wall["doors_x_m"], dtype=new.dtype, device=new.device)
+        # each door's lane, its bounds rounded once from double as the env computes them (ties at a jamb agree)
+        lane_low, lane_high = (torch.tensor([door + side * lane for door in wall["doors_x_m"]], dtype=new.dtype,
+                                            device=new.device) for side in (-1.0, 1.0))
+
+        def nearest_door(x: torch.Tensor) -> torch.Tensor:
+            return (x[:, None] - doors).abs().argmin(-1)
 
         def blocked(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-            return ((y - wall["y_m"]).abs() < face) & ((x - wall["door_x_m"]).abs() > lane)
+            return ((y - wall["y_m"]).abs() < face) & ((x - doors[nearest_door(x)]).abs() > lane)
 
-        x = torch.where(blocked(new[:, 0], old[:, 1]), new[:, 0].clamp(wall["door_x_m"] - lane, wall["door_x_m"] + lane), new[:, 0])
+        door = nearest_door(old[:, 0])  # sliding along the face: stopped at the jambs of the door it is in
+        x = torch.where(blocked(new[:, 0], old[:, 1]), torch.minimum(torch.maximum(new[:, 0], lane_low[door]), lane_high[door]), new[:, 0])
         at_face = torch.where(old[:, 1] < wall["y_m"], wall["y_m"] - face, wall["y_m"] + face)
         y = torch.where(blocked(x, new[:, 1]), at_face, new[:, 1])
         return torch.stack([x, y, new[:, 2]], dim=1)
@@ -117,9 +125,9 @@ class ManualMPC:
         ee0, target = as_tensor("ee_pos"), as_tensor("target_pos")
         if self.model.task == "reach":
             return lambda actions: reach_cost(self.model.rollout(ee0, None, actions)[0], target, actions, self.cfg.reach)
-        if self.model.task == "wall":
-            door = self.model.wall
-            return lambda actions: wall_cost(self.model.rollout(ee0, None, actions)[0], target, actions, self.cfg.reach, door)
+        if self.model.wall is not None:
+            wall = self.model.wall
+            return lambda actions: wall_cost(self.model.rollout(ee0, None, actions)[0], target, actions, self.cfg.reach, wall)
         block0 = as_tensor("block_pos")
 
         def cost(actions: torch.Tensor) -> torch.Tensor:

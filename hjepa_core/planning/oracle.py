@@ -63,7 +63,7 @@ class OraclePlanner:
             ee, block = self.simulate(sim_state, actions)
             if self.task == "reach":
                 return -reach_cost(ee, target, actions, self.cfg.reach)
-            if self.task == "wall":
+            if self.wall is not None:
                 return -wall_cost(ee, target, actions, self.cfg.reach, self.wall)
             return -push_cost(ee, block, target, actions, self.cfg.push, self.contact_radius, self.push_height)
 

@@ -1,5 +1,5 @@
 """Data-collection policies (paper §VII-B): correlated random exploration, scripted reach,
-scripted push and scripted wall reach, each with Ornstein-Uhlenbeck noise. `make_policy` builds one by name; a
+scripted push and scripted wall reach (Wall, Doors), each with Ornstein-Uhlenbeck noise. `make_policy` builds one by name; a
 `PolicyMix` (hjepa_core.configs.policy) says which name collects each trajectory."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from hjepa_core.policies.push import ScriptedPush
 from hjepa_core.policies.reach import ScriptedReach
 from hjepa_core.policies.wall import ScriptedWall
 
-SCRIPTED_FOR_TASK = {"reach": "scripted_reach", "push": "scripted_push", "wall": "scripted_wall"}
+SCRIPTED_FOR_TASK = {"reach": "scripted_reach", "push": "scripted_push", "wall": "scripted_wall", "doors": "scripted_wall"}
 POLICY_NAMES = ("random", "scripted", "scripted_reach", "scripted_push", "scripted_wall")
 
 

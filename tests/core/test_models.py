@@ -179,7 +179,7 @@ def test_a_bare_model_config_is_the_default_experiments_model():
     from hjepa_core.configs.experiment import ExperimentSpec
     from hjepa_core.configs.observation import DEFAULT_IMAGE_SIZE, DEFAULT_OBS_MODE
 
-    for task in ("reach", "push", "wall"):
+    for task in ("reach", "push", "wall", "doors"):
         assert ExperimentSpec(task=task, env={"task": task}).model == ModelConfig()
     bare = ModelConfig()
     assert (bare.obs_mode, bare.image_size, bare.action_proposal) == (DEFAULT_OBS_MODE, DEFAULT_IMAGE_SIZE, True)

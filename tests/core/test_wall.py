@@ -8,23 +8,12 @@ import numpy as np
 import pytest
 
 from hjepa_core.configs.env import EnvConfig
-from hjepa_core.envs import GYM_IDS, WallEnv, make_env
+from hjepa_core.envs import GYM_IDS, make_env
 from hjepa_core.envs.wall_geometry import WALL, move_axis_by_axis
-from hjepa_core.policies import make_policy
+from tests.core.wall_moves import ee_after, placed, played
 
 CFG = EnvConfig(task="wall", obs_mode="state")
 FACE = WALL.half_thickness + CFG.ee_radius_m  # the end-effector centre's closest approach to y = 0
-
-
-def placed(env: WallEnv, ee) -> WallEnv:
-    env.set_sim_state({**env.sim_state(), "ee_pos": np.array(ee, dtype=np.float64)})
-    return env
-
-
-def ee_after(env: WallEnv, action, steps: int) -> np.ndarray:
-    for _ in range(steps):
-        env.step(np.array(action, dtype=np.float32))
-    return env.sim_state()["ee_pos"]
 
 
 def test_the_wall_stops_the_end_effector_on_either_side():
@@ -39,7 +28,7 @@ def test_the_wall_stops_the_end_effector_on_either_side():
     ee = ee_after(placed(env, [0.0, -FACE, 0.05]), [-1, 1, 0, 0], 20)
     assert ee[1] == pytest.approx(-FACE) and ee[0] == pytest.approx(CFG.workspace_low[0])
     ee = ee_after(placed(env, [0.0, -FACE, 0.05]), [1, 1, 0, 0], 20)
-    assert ee[1] > FACE and abs(ee[0] - WALL.door_x) > 0.5 * WALL.door_width  # through, and on past the jamb
+    assert ee[1] > FACE and abs(ee[0] - WALL.doors_x[0]) > 0.5 * WALL.door_width  # through, and on past the jamb
     # no height gets over it: the wall is taller than the workspace
     ee = ee_after(placed(env, [0.0, -0.1, CFG.workspace_high[2]]), [0, 1, 1, 0], 10)
     assert ee[1] == pytest.approx(-FACE)
@@ -48,9 +37,9 @@ def test_the_wall_stops_the_end_effector_on_either_side():
 def test_the_door_lets_the_end_effector_through():
     env = make_env(CFG)
     env.reset(seed=0)
-    ee = ee_after(placed(env, [WALL.door_x, -0.1, 0.1]), [0, 1, 0, 0], 10)
+    ee = ee_after(placed(env, [WALL.doors_x[0], -0.1, 0.1]), [0, 1, 0, 0], 10)
     assert ee[1] == pytest.approx(0.1)  # 10 steps of 2 cm: straight through
-    ee = ee_after(placed(env, [WALL.door_x, 0.1, 0.1]), [0, -1, 0, 0], 10)
+    ee = ee_after(placed(env, [WALL.doors_x[0], 0.1, 0.1]), [0, -1, 0, 0], 10)
     assert ee[1] == pytest.approx(-0.1)
 
 
@@ -95,17 +84,8 @@ def test_goal_observation_shows_the_end_effector_at_the_target_as_the_episode_st
 
 def test_the_scripted_expert_succeeds_and_the_straight_line_fails():
     env = make_env(CFG)
-    expert, straight = [], []
-    for name, outcomes in (("scripted", expert), ("scripted_reach", straight)):
-        for episode in range(40):
-            env.reset(seed=2000 + episode)
-            policy = make_policy(name, env, np.random.default_rng(episode))
-            policy.reset()
-            for _ in range(CFG.episode_steps):
-                _, _, _, _, info = env.step(policy.act())
-            outcomes.append(info["success"])
-    assert np.mean(expert) >= 0.95
-    assert np.mean(straight) == 0.0
+    assert np.mean(played(env, "scripted", 40)) >= 0.95
+    assert np.mean(played(env, "scripted_reach", 40)) == 0.0
 
 
 def test_wall_is_a_gymnasium_env_and_draws_its_wall():
