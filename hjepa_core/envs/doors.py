@@ -1,5 +1,5 @@
-"""Doors: reach a target on the far side of a wall through either of its two doors (a task whose expert is
-multimodal, so that a policy cloned from it by regression heads for the wall between the doors).
+"""Doors: reach a target on the far side of a wall through either of its two doors (a task greedy search cannot
+solve, whose scripted expert is multimodal: from the same start it goes left in some episodes and right in others).
 
 Geometry (metres, world frame: x right, y away from the camera, z up, the table top at z = 0), fixed
 for every episode and drawn in the scene; the wall is Wall's (`hjepa_core.envs.wall`) with two doors
