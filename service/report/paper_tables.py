@@ -130,7 +130,7 @@ _TABLE_II_METHODS = (
     Method("Two-Level, level 2 plans + action proposal", "hierarchical", proposal=True, level2="plan"),
     Method("Random actions", "random"),
 )
-TABLE_II_TASKS = ("reach", "push", "wall", "doors")
+TABLE_II_TASKS = ("reach", "push", "wall")
 SHARED_MODEL_TASKS = ("reach", "push")  # the paper's one model serves both of its tasks
 
 
@@ -165,9 +165,6 @@ TABLE_II = PaperTable(
         "instead of the Eq. 7 regression (predict).",
         "Wall: Reach behind a wall with one door (ours; the paper has no such task): the straight line to the "
         "target always meets the wall, so a greedy planner fails.",
-        "Doors: Wall with two doors and start and target between them (ours): a greedy planner fails, and the "
-        "scripted expert that collects the data takes either door, so the data hold two ways round from every "
-        "start.",
         "The paper reports one figure per planner and task, from one model reused across both tasks (§VII-D); "
         "it stands beside both our per-task models and our one model trained on a Reach + Push collection.",
         "Random actions: our lower bound; the paper has no such row.",
