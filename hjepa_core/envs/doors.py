@@ -26,10 +26,7 @@ the target with the gripper as the episode started) are Reach's and Wall's.
 from __future__ import annotations
 
 from hjepa_core.envs.wall import WallEnv
-from hjepa_core.envs.wall_geometry import DOORS
 
 
 class DoorsEnv(WallEnv):
-    """The doors task (module docstring): Wall with two doors, start and target between them."""
-
-    wall = DOORS
+    """The doors task (module docstring): Wall's env, whose `wall` is `WALLS["doors"]`."""

@@ -29,13 +29,16 @@ from __future__ import annotations
 import numpy as np
 
 from hjepa_core.envs.reach import ReachEnv
-from hjepa_core.envs.wall_geometry import WALL, WallGeometry, move_axis_by_axis
+from hjepa_core.envs.wall_geometry import WALLS, WallGeometry, move_axis_by_axis
 
 
 class WallEnv(ReachEnv):
     """The wall task (module docstring): Reach's target, distance and goal, behind a wall with one door."""
 
-    wall: WallGeometry = WALL
+    @property
+    def wall(self) -> WallGeometry:
+        """This task's wall (`WALLS`, which the scene and the scripted expert read too)."""
+        return WALLS[self.cfg.task]
 
     def _sample_episode(self, rng: np.random.Generator) -> None:
         cfg, wall = self.cfg, self.wall
