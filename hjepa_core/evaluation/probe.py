@@ -43,6 +43,13 @@ Figures (medians and shares over the probe states):
   and toward targets moved elsewhere (on Push the goal rotated about the block), and the 26 constant
   directions, each scored by the level-2 energy of its own chunks (`Level2Planner.chunk_energy`) and run in
   the restored simulator for its outcome;
+- `probe_l2_plan_distance_m`, `probe_l2_plan_misjudged` (the same models): what level 2's own search makes of
+  that energy. In each state the level-2 CEM plans once afresh (`Level2Planner.best_plan`) and its best plan,
+  each macro-action's primitive action held for K steps, runs in the restored simulator: the mean distance at
+  its end, and the share of states where the level-2 model misjudges it: its predicted rollout scores it no
+  worse than the expert's plan toward the episode's target, while the true outcomes (the observations after
+  each macro-action, encoded as goals are and scored by the same energy) score it worse. There the model is
+  wrong, not the search; a faithful model misjudges nothing whatever its energy's shape;
 - `probe_contact` (Push): does the world model know that a push moves the block? From states where the
   noiseless expert has just started to push, the level-1 rollout of the expert's next H actions is
   compared with the encoded true outcome and with the same outcome but the block left where it was
@@ -71,7 +78,7 @@ from hjepa_core.evaluation.episode import FrameBuffer
 from hjepa_core.planning import make_planner
 from hjepa_core.planning.latent import model_device, per_row
 from hjepa_core.planning.level2 import Level2Planner
-from hjepa_core.planning.objective import latent_distance
+from hjepa_core.planning.objective import latent_distance, level2_score
 from hjepa_core.planning.observations import ObservationStack
 from hjepa_core.policies import make_policy
 
@@ -139,6 +146,20 @@ def simulate(env: Any, start: dict, frames: list, actions: np.ndarray, record_at
         if t == record_at:
             run.update(record_distance=env.distance(), record_stack=buffer.stack())
     return {**run, "distance": env.distance(), "stack": buffer.stack()}
+
+
+def simulate_macro(env: Any, start: dict, frames: list, chunks: np.ndarray) -> dict[str, Any]:
+    """Run a plan of macro-actions, chunks of K actions [H, K, A], from the saved state `start`: the history
+    stack after each macro-action and the final distance."""
+    env.set_sim_state(start)
+    buffer = FrameBuffer(len(frames))
+    buffer.frames.extend(frames)
+    stacks = []
+    for chunk in chunks:
+        for action in chunk:
+            buffer.push(env.step(action)[0])
+        stacks.append(buffer.stack())
+    return {"stacks": stacks, "distance": env.distance()}
 
 
 def expert_stack(env: Any, start: dict, frames: list, steps: int, rng: np.random.Generator) -> ObservationStack:
@@ -302,7 +323,7 @@ def level2_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
     level2 = getattr(planner, "level2", None) or Level2Planner(planner.cfg.level2_plan, planner.cfg.objective, model, planner.device)
     stride, horizon = model.strides[0], level2.cfg.cem.horizon
     env = make_env(env_cfg)
-    rank, improves, regret = [], [], []
+    rank, improves, regret, searched, misjudged = [], [], [], [], []
     try:
         for i in range(cfg.states):
             seed, buffer = probe_state(env, cfg, i, k)
@@ -311,18 +332,33 @@ def level2_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
             plans = plan_candidates(env, start, horizon * stride, seed, model.action_dim)
             outcome = np.array([simulate(env, start, frames, plan, 0)["distance"] for plan in plans])
             z2 = model.lift(model.encode(buffer.stack().batch(planner.device)), 2)
+            goal2 = model.lift(planner.goals_z1, 2, target=True)
             chunks = torch.as_tensor(plans, device=planner.device).view(len(plans), horizon, stride, -1)
-            energy = level2.chunk_energy(z2, model.lift(planner.goals_z1, 2, target=True), chunks).cpu().numpy()
+            energy = level2.chunk_energy(z2, goal2, chunks).cpu().numpy()
             best = int(energy.argmin())
             rank.append(rank_correlation(energy, outcome))
             improves.append(float(outcome[best] <= start_distance - cfg.improve_margin_m))
             regret.append(float(outcome[best] - outcome.min()))
+
+            level2.reset(seed)  # the search's own plan, from a fresh start as at an episode's first step
+            found = level2.held(level2.best_plan(z2, goal2)[None])
+            found_energy = float(level2.chunk_energy(z2, goal2, found)[0])
+            found_runs = simulate_macro(env, start, frames, found[0].cpu().numpy())
+            searched.append(found_runs["distance"])
+            # plans[0] is the expert's toward the episode's target (`plan_candidates`)
+            expert_runs = simulate_macro(env, start, frames, plans[0].reshape(horizon, stride, -1))
+            true_found, true_expert = (
+                float(-level2_score(encode_stacks(model, runs["stacks"], level=2)[None], goal2, level2.cfg, level2.objective))
+                for runs in (found_runs, expert_runs))
+            misjudged.append(float(found_energy <= energy[0] and true_found > true_expert))
     finally:
         env.close()
     return {
         "probe_l2_rank_corr": float(np.median(rank)),
         "probe_l2_best_improves": float(np.mean(improves)),
         "probe_l2_best_regret_m": float(np.mean(regret)),
+        "probe_l2_plan_distance_m": float(np.mean(searched)),
+        "probe_l2_plan_misjudged": float(np.mean(misjudged)),
     }
 
 

@@ -60,11 +60,18 @@ class Level2Planner:
         return actions[:, :, None].expand(-1, -1, self.stride, -1)
 
     @torch.inference_mode()
-    def plan(self, z2: torch.Tensor, goal2: torch.Tensor) -> torch.Tensor:
-        """The sub-goal for level 1: the first predicted state of the best macro-action sequence [1, D2]."""
+    def best_plan(self, z2: torch.Tensor, goal2: torch.Tensor) -> torch.Tensor:
+        """Level-2 CEM from z2 [1, D2] toward goal2 [1, D2]: the best sequence of macro-actions, each as the
+        primitive action held for K steps [H, A]; the next call starts from this one's final mean."""
         score = lambda actions: -self.chunk_energy(z2, goal2, self.held(actions))  # noqa: E731
         best = self.cem.plan(score, self.start, carried=self.cem.final_elites)
         self.start = self.cem.final_mean
+        return best
+
+    @torch.inference_mode()
+    def plan(self, z2: torch.Tensor, goal2: torch.Tensor) -> torch.Tensor:
+        """The sub-goal for level 1: the first predicted state of the best macro-action sequence [1, D2]."""
+        best = self.best_plan(z2, goal2)
         steps = min(self.cfg.subgoal_step, self.cfg.cem.horizon)
         macro = self.model.encode_macro_actions(self.held(best[None, :steps]))
         return self.model.macro_rollout(z2, macro)[:, -1]

@@ -10,9 +10,10 @@ from hjepa_core.configs.planner import PlannerConfig
 from hjepa_core.configs.seeds import EVALUATION_SEED_BASE, VALIDATION_SEED_BASE, evaluation_seed, validation_seed
 from hjepa_core.envs.tabletop import STATE_LAYOUT
 from hjepa_core.evaluation.probe import direction_candidates, probe_model
-from tests.core.planning_double import SCALE, KinematicDouble
+from tests.core.planning_double import SCALE, KinematicDouble, MacroDouble
 
 REACH = EnvConfig(task="reach", obs_mode="state")
+WALL = EnvConfig(task="wall", obs_mode="state")
 PROBE = ProbeConfig(states=8)
 FLAT = PlannerConfig(kind="flat", device="cpu")
 
@@ -47,6 +48,26 @@ class BlockStillDouble(KinematicDouble):
     def rollout(self, z1, actions, subgoal):
         pusher = super().rollout(z1[:, :3], actions, subgoal)
         return torch.cat([pusher, z1[:, None, 3:].expand_as(pusher)], dim=-1)
+
+
+class EuclideanMacroDouble(MacroDouble):
+    """The macro-action double with identity lifts: its level-2 energy is the true distance to the target."""
+
+    def __init__(self, env: EnvConfig, **kw) -> None:
+        super().__init__(env, **kw)
+        self.lift_maps = [torch.eye(3)]
+
+
+class WallBlindDouble(EuclideanMacroDouble):
+    """Its level 2 believes macro-actions go straight through the wall (level 1 still knows it): level-2
+    CEM then plans into the wall, and the model scores that plan better than the expert's way round."""
+
+    def macro_rollout(self, z2, macro_actions):
+        z, out = self.unlift(z2, 2), []
+        for move in macro_actions.unbind(1):
+            z = torch.minimum(torch.maximum(z + move, self.low), self.high)
+            out.append(self.lift(z, 2))
+        return torch.stack(out, 1)
 
 
 class MotionDouble(KinematicDouble):
@@ -124,3 +145,15 @@ def test_the_contact_figure_catches_a_model_that_never_moves_the_block():
 def test_the_probe_runs_on_validation_seeds_only():
     assert validation_seed(0) == VALIDATION_SEED_BASE > evaluation_seed(21473, 99_999) >= EVALUATION_SEED_BASE
     assert validation_seed(2**32 - VALIDATION_SEED_BASE - 1) == 2**32 - 1
+
+
+def test_a_level2_model_blind_to_the_wall_is_caught_misjudging_its_own_search():
+    """Level-2 CEM's own plan, run in the simulator: a level 2 that knows the wall rarely scores it above the
+    expert's way round when its true outcome is worse (only where its chunks are not held actions, on which the
+    double is not exact); one that believes in going through the wall does so in many states and ends farther."""
+    probe = ProbeConfig(states=16)
+    faithful = probe_model(EuclideanMacroDouble(WALL, frame_stack=1), FLAT, WALL, probe)
+    blind = probe_model(WallBlindDouble(WALL, frame_stack=1), FLAT, WALL, probe)
+    assert faithful["probe_l2_plan_misjudged"] <= 0.15
+    assert blind["probe_l2_plan_misjudged"] >= 0.3
+    assert blind["probe_l2_plan_distance_m"] > faithful["probe_l2_plan_distance_m"] + 0.02
