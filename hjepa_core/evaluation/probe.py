@@ -185,8 +185,9 @@ def encode_stacks(model: Any, stacks: list[ObservationStack], level: int = 1) ->
 
 
 @torch.inference_mode()
-def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict[str, float]:
-    """The probe's figures (module docstring) for a learned planner on the task of `env_cfg`.
+def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig, level2: bool = True) -> dict[str, float]:
+    """The probe's figures (module docstring) for a learned planner on the task of `env_cfg`; `level2=False`
+    leaves out the `probe_l2_*` figures.
 
     The simulator's part runs state after state; the planner's part once for all states, as a batch of
     episodes (`LatentPlanner.reset_batch`: each state's energy and sub-goal as it would be planned alone)."""
@@ -254,7 +255,7 @@ def energy_landscape(planner: Any, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict
         figures["probe_subgoal_toward_goal"] = float(np.mean(toward))
         figures["probe_subgoal_expert_rank"] = float(np.mean(expert_rank))
         figures["probe_subgoal_ratio"] = float(np.median(expert_ratio))
-    if stride is not None and getattr(model, "has_macro_actions", False):
+    if level2 and stride is not None and getattr(model, "has_macro_actions", False):
         figures.update(level2_landscape(planner, env_cfg, cfg))
     contact = contact_fidelity(planner, env_cfg, cfg) if env_cfg.task == "push" else None
     if contact is not None:  # None: no push started within the allowed steps in any state
@@ -416,12 +417,14 @@ def at_rest(stack: ObservationStack) -> dict[str, np.ndarray]:
     return still
 
 
-def probe_model(model: Any, planner_cfg: PlannerConfig, env_cfg: EnvConfig, cfg: ProbeConfig) -> dict[str, float]:
+def probe_model(model: Any, planner_cfg: PlannerConfig, env_cfg: EnvConfig, cfg: ProbeConfig,
+                level2: bool = True) -> dict[str, float]:
     """The probe for the learned planner `planner_cfg.kind` built on `model` (flat or hierarchical: the planners
-    that score an energy)."""
+    that score an energy). The `probe_l2_*` figures depend on the model and the planner's level-2 settings, not
+    on its kind: a caller that probes several kinds of one configuration asks for them once (`level2`)."""
     was_training = model.training
     model.eval()
     try:
-        return energy_landscape(make_planner(planner_cfg, model, env_cfg), env_cfg, cfg)
+        return energy_landscape(make_planner(planner_cfg, model, env_cfg), env_cfg, cfg, level2)
     finally:
         model.train(was_training)

@@ -240,14 +240,17 @@ class Trainer:
 
     def probe(self) -> dict[str, float]:
         """The cheap energy-landscape probe of the current model (`TrainConfig.probe_states` states) for each
-        learned planner it supports, logged at the current step; {} without states or a simulator to probe."""
+        learned planner it supports, logged at the current step; {} without states or a simulator to probe.
+        Level 2's own figures (`probe_l2_*`) are the same for both kinds, so they are measured once, under
+        the planner that plans with level 2 (their level-2 search is most of a probe's cost)."""
         if not self.cfg.probe_states or self.env_config is None:
             return {}
         probe_cfg = ProbeConfig(states=self.cfg.probe_states)
         figures = {}
         for kind in ("flat", "hierarchical")[: 2 if self.model.levels >= 2 else 1]:
             planner = PlannerConfig(kind=kind, device=self.device.type)
-            for name, value in probe_model(self.model, planner, self.env_config, probe_cfg).items():
+            level2 = kind == "hierarchical"
+            for name, value in probe_model(self.model, planner, self.env_config, probe_cfg, level2).items():
                 if name != "probe_states":
                     figures[f"{name}_{kind}"] = value
         self.logger.log_metrics(figures, self.step_count)

@@ -175,7 +175,9 @@ def test_every_checkpoint_logs_the_energy_probe_by_step(trained):
     # checkpoint_every=50 over 100 steps, and the final model again once its action proposal is fitted
     assert [s for s, _ in probes] == [50, 100, 100]
     for _, figures in probes:
-        assert {"probe_best_improves_flat", "probe_rank_corr_hierarchical", "probe_subgoal_toward_goal_hierarchical"} <= set(figures)
+        assert {"probe_best_improves_flat", "probe_rank_corr_hierarchical", "probe_subgoal_toward_goal_hierarchical",
+                "probe_l2_rank_corr_hierarchical", "probe_l2_plan_misjudged_hierarchical"} <= set(figures)
+        assert not [name for name in figures if name.startswith("probe_l2_") and name.endswith("_flat")]  # level 2's, once
         assert all(-1.0 <= v <= 1.0 for k, v in figures.items() if "corr" in k)
     assert read_checkpoint(checkpoint)["metrics"]["probe_rank_corr_flat"] == probes[-1][1]["probe_rank_corr_flat"]
 
