@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from benchmarks import train as train_bench
+from benchmarks import train_versions
 from hjepa_core.configs.data import CollectSpec
 from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.model import ModelConfig
@@ -168,3 +169,20 @@ def test_state_mode_bench_reports_the_loop_its_bound_and_their_ratio():
     assert result["samples_per_s"] > 0 and result["bare_samples_per_s"] > 0
     assert result["ratio"] == pytest.approx(result["samples_per_s"] / result["bare_samples_per_s"])
     assert result["gflop_per_step"] > 0
+
+
+def test_the_two_checkout_bench_drives_both_trainers_in_turns_and_refuses_a_non_checkout(tmp_path):
+    parser = argparse.ArgumentParser()
+    train_versions.add_arguments(parser)
+    repo = str(train_versions.REPO)
+    args = parser.parse_args(["--before", repo, "--trajectories", "4", "--rounds", "2", "--steps-per-round", "2",
+                              "--warmup", "1"])
+    result = train_versions.run(args)
+    assert result["batch_size"] == CPU_RECIPE_BATCH_SIZE and "batch_size_before" not in result
+    for side in train_versions.SIDES:
+        assert result[f"{side}_step_ms"] > 0 and result[f"{side}_cpu_ms_per_step"] > 0
+        assert result[f"{side}_samples_per_s"] == pytest.approx(
+            CPU_RECIPE_BATCH_SIZE / result[f"{side}_step_ms"] * 1e3, rel=0.01)
+    assert result["speedup"] > 0
+    with pytest.raises(ValueError, match="--before"):
+        train_versions.run(parser.parse_args(["--before", str(tmp_path), "--trajectories", "2"]))
