@@ -39,10 +39,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=int, default=20, help="untimed steps per side before the first turn")
 
 
+def checkouts(args: argparse.Namespace) -> dict[str, Path]:
+    """The two checkouts' roots, each checked before anything is collected or started."""
+    roots = {side: getattr(args, side).resolve() for side in SIDES}
+    for side, root in roots.items():
+        if not (root / "hjepa_core").is_dir():
+            raise ValueError(f"--{side}: {root} is not a checkout of this project (no hjepa_core/)")
+    return roots
+
+
 def start_worker(checkout: Path, dataset: Path, warmup: int) -> tuple[subprocess.Popen, int]:
     """This file as a worker process whose `hjepa_core` comes from `checkout`, and its recipe's batch size."""
-    if not (checkout / "hjepa_core").is_dir():
-        raise ValueError(f"--before/--after: {checkout} is not a checkout of this project (no hjepa_core/)")
     env = dict(os.environ, PYTHONPATH=str(checkout), OMP_NUM_THREADS="1")
     worker = subprocess.Popen(
         [sys.executable, __file__, "--worker", str(dataset), str(warmup)],
@@ -66,11 +73,12 @@ def run(args: argparse.Namespace) -> dict:
     from hjepa_core.configs.env import EnvConfig
     from hjepa_core.data.collect import collect
 
+    roots = checkouts(args)
     with tempfile.TemporaryDirectory(prefix="hjepa-bench-train-versions-") as tmp:
         dataset = Path(tmp)
         collect(CollectSpec(env=EnvConfig(task="push", obs_mode="state"), trajectories=args.trajectories,
                             shard_size=args.trajectories), dataset)
-        started = {side: start_worker(getattr(args, side).resolve(), dataset, args.warmup) for side in SIDES}
+        started = {side: start_worker(root, dataset, args.warmup) for side, root in roots.items()}
         workers = {side: worker for side, (worker, _) in started.items()}
         batch = {side: size for side, (_, size) in started.items()}
         times: dict[str, list[tuple[float, float]]] = {side: [] for side in SIDES}
