@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -20,10 +21,24 @@ import pytest
 MLFLOW_START_TIMEOUT_S = 90  # generous: on a loaded machine the start can take many times its usual seconds
 
 
+# Ports a server started later can still have: below the kernel's ephemeral range (32768-60999), which
+# outgoing connections and every `bind(0)` draw from, and above Ray's worker ports (10002-19999). A port
+# from `bind(0)` can be taken again by the Ray a server starts before it binds its own.
+SERVER_PORTS = range(20000, 32768)
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A port nothing listens on now, from `SERVER_PORTS`."""
+    rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(200):
+        port = rng.choice(SERVER_PORTS)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError(f"no free port in {SERVER_PORTS}")
 
 
 @dataclass
