@@ -23,6 +23,7 @@ from typing import Literal
 from pydantic import Field, ValidationInfo, field_validator
 
 from hjepa_core.configs.base import StrictModel
+from hjepa_core.configs.train import MACRO_ROLLOUT_STEPS
 
 PlannerKind = Literal["flat", "hierarchical", "proposal", "mpc", "oracle", "random"]
 LEARNED_KINDS: frozenset[str] = frozenset({"flat", "hierarchical", "proposal"})
@@ -119,7 +120,11 @@ class MacroCEMConfig(CEMConfig):
     samples: int = Field(256, ge=1, description="candidate macro-action sequences per iteration")
     elites: int = Field(16, ge=1, description="best candidates the sampling distribution is refit to")
     iterations: int = Field(5, ge=1)
-    horizon: int = Field(8, ge=1, description="macro-actions planned (K env steps each); only the first is due")
+    horizon: int = Field(
+        MACRO_ROLLOUT_STEPS, ge=1, description="macro-actions planned (K env steps each); only the first is due. "
+        "The default is the macro rollout level 2 is trained over (`train.macro_rollout_steps`): beyond it level 2's "
+        "predictions are untrained, and on Doors success falls when it plans further (docs/results.md#doors-level2-horizon)",
+    )
     action_norm_bound: float | None = Field(None, gt=0, description="L2 bound on each held action (None: the box)")
     noise_beta: float = Field(2.0, ge=0, le=4, description="colored sampling noise along the macro-actions (iCEM)")
     keep_elites: int = Field(8, ge=0, description="elites carried into the next iteration and the next step's plan")

@@ -17,6 +17,10 @@ from hjepa_core.configs.base import StrictModel
 from hjepa_core.configs.model import MAX_LEVELS, AblationConfig, ModelConfig
 from hjepa_core.configs.seeds import MAX_RUN_SEED
 
+# Level 2's macro rollout is trained over this many macro-actions; the level-2 CEM plans no further by default
+# (`MacroCEMConfig.horizon`): beyond it the rollout's predictions are untrained.
+MACRO_ROLLOUT_STEPS = 4
+
 VICREG_PREDICTION_WEIGHT = 25.0
 VICREG_VARIANCE_WEIGHT = 25.0
 VICREG_COVARIANCE_WEIGHT = 1.0
@@ -88,7 +92,7 @@ class TrainConfig(StrictModel):
         "(models built with latent macro-actions)"
     )
     macro_rollout_steps: int = Field(
-        4, ge=1, le=64, description="macro-actions (of K env steps each) in level 2's multi-step rollout loss; "
+        MACRO_ROLLOUT_STEPS, ge=1, le=64, description="macro-actions (of K env steps each) in level 2's multi-step rollout loss; "
         "fewer where the episodes are too short to hold them"
     )
     lambda_idm: float = Field(

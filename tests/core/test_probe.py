@@ -6,7 +6,7 @@ import torch
 
 from hjepa_core.configs.env import EnvConfig
 from hjepa_core.configs.evaluation import ProbeConfig
-from hjepa_core.configs.planner import PlannerConfig
+from hjepa_core.configs.planner import Level2PlanConfig, MacroCEMConfig, PlannerConfig
 from hjepa_core.configs.seeds import EVALUATION_SEED_BASE, VALIDATION_SEED_BASE, evaluation_seed, validation_seed
 from hjepa_core.envs.tabletop import STATE_LAYOUT
 from hjepa_core.evaluation.probe import direction_candidates, probe_model
@@ -150,10 +150,12 @@ def test_the_probe_runs_on_validation_seeds_only():
 def test_a_level2_model_blind_to_the_wall_is_caught_misjudging_its_own_search():
     """Level-2 CEM's own plan, run in the simulator: a level 2 that knows the wall rarely scores it above the
     expert's way round when its true outcome is worse (only where its chunks are not held actions, on which the
-    double is not exact); one that believes in going through the wall does so in many states and ends farther."""
+    double is not exact); one that believes in going through the wall does so in many states and ends farther.
+    Plans of 8 macro-actions (40 steps), so that from every probe state a plan can reach through the wall."""
     probe = ProbeConfig(states=16)
-    faithful = probe_model(EuclideanMacroDouble(WALL, frame_stack=1), FLAT, WALL, probe)
-    blind = probe_model(WallBlindDouble(WALL, frame_stack=1), FLAT, WALL, probe)
+    planner = FLAT.model_copy(update={"level2_plan": Level2PlanConfig(cem=MacroCEMConfig(horizon=8))})
+    faithful = probe_model(EuclideanMacroDouble(WALL, frame_stack=1), planner, WALL, probe)
+    blind = probe_model(WallBlindDouble(WALL, frame_stack=1), planner, WALL, probe)
     assert faithful["probe_l2_plan_misjudged"] <= 0.15
     assert blind["probe_l2_plan_misjudged"] >= 0.3
     assert blind["probe_l2_plan_distance_m"] > faithful["probe_l2_plan_distance_m"] + 0.02
